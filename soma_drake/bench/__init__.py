@@ -1,0 +1,1 @@
+"""Benchmarks: `python -m soma_drake.bench NAME` (one module per benchmark)."""

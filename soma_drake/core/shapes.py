@@ -1,0 +1,230 @@
+"""Target shapes: validated cell sets, their text and JSON formats, and a named library.
+
+Text format: horizontal layers of `#` (cell) and `.` (empty) rows, the bottom layer
+first, one blank line between layers. Within a layer the page is a map seen from
+above: character j of row i is the cell (x = j, y = rows - 1 - i), so +x runs to the
+right and +y up the page. Lines starting with `;` are comments; a first comment line
+`; name: NAME` names the shape.
+
+JSON format: ``{"name": ..., "cells": [[x, y, z], ...], "pieces": optional}`` where
+`pieces` is a piece set in the form `PieceSet.from_json` reads, or a list of Soma
+piece names (a sub-assembly).
+
+Cells are stored translated so that their bounding box starts at the origin (z = 0
+rests on the table) and sorted.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import cached_property, lru_cache
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from soma_drake.core.pieces import SOMA, Cell, PieceSet, is_face_connected, parse_cells
+from soma_drake.core.rotations import OCTAHEDRAL_GROUP
+from soma_drake.errors import PieceError, ShapeError
+
+
+@dataclass(frozen=True)
+class Shape:
+    """A target shape: a face-connected set of unit cells built from a piece set."""
+
+    name: str
+    cells: tuple[Cell, ...]
+    pieces: PieceSet = SOMA
+
+    def __post_init__(self):
+        cells = parse_cells(
+            list(self.cells) if not isinstance(self.cells, np.ndarray) else self.cells.tolist(),
+            f"shape {self.name!r}",
+            ShapeError,
+        )
+        if not is_face_connected(cells):
+            raise ShapeError(f"shape {self.name!r}: cells are not face-connected (the shape falls apart)")
+        if len(cells) != self.pieces.total_cells:
+            raise ShapeError(
+                f"shape {self.name!r}: has {len(cells)} cells but the piece set "
+                f"{self.pieces.name!r} ({', '.join(self.pieces.names)}) has {self.pieces.total_cells}"
+            )
+        a = np.array(cells, dtype=np.int64)
+        a -= a.min(axis=0)
+        order = np.lexsort((a[:, 2], a[:, 1], a[:, 0]))
+        object.__setattr__(self, "cells", tuple(map(tuple, a[order].tolist())))
+
+    def __hash__(self):
+        return hash((self.name, self.cells, self.pieces.names))
+
+    @property
+    def size(self) -> int:
+        return len(self.cells)
+
+    @cached_property
+    def cells_array(self) -> np.ndarray:
+        a = np.array(self.cells, dtype=np.int64)
+        a.setflags(write=False)
+        return a
+
+    @property
+    def extent(self) -> tuple[int, int, int]:
+        """Bounding-box size in cells along x, y, z."""
+        return tuple(int(v) for v in self.cells_array.max(axis=0) + 1)
+
+    @cached_property
+    def symmetries(self) -> tuple[int, ...]:
+        """Indices into OCTAHEDRAL_GROUP of the matrices M that map the shape onto itself.
+
+        A symmetry is a cell map c -> M c + t; t is the translation that brings the
+        image back to the origin. Index < 24 is a rotation, >= 24 a reflection.
+        """
+        return tuple(int(i) for i in np.flatnonzero(self._symmetry_mask()))
+
+    def _symmetry_mask(self) -> np.ndarray:
+        c = self.cells_array
+        images = np.einsum("gij,nj->gni", OCTAHEDRAL_GROUP, c)  # (48, n, 3)
+        images -= images.min(axis=1, keepdims=True)
+        ext = np.array(self.extent)
+        inside = np.all(images < ext, axis=2).all(axis=1)
+        grid = np.zeros(self.extent, dtype=bool)
+        grid[c[:, 0], c[:, 1], c[:, 2]] = True
+        clipped = np.minimum(images, ext - 1)
+        hits = grid[clipped[..., 0], clipped[..., 1], clipped[..., 2]].all(axis=1)
+        return inside & hits
+
+    def to_text(self) -> str:
+        """The shape in the layered text format (see module docstring)."""
+        nx, ny, nz = self.extent
+        grid = np.zeros((nx, ny, nz), dtype=bool)
+        c = self.cells_array
+        grid[c[:, 0], c[:, 1], c[:, 2]] = True
+        layers = []
+        for z in range(nz):
+            rows = [
+                "".join("#" if grid[x, y, z] else "." for x in range(nx))
+                for y in reversed(range(ny))
+            ]
+            layers.append("\n".join(rows))
+        return f"; name: {self.name}\n" + "\n\n".join(layers) + "\n"
+
+    def to_json(self) -> dict:
+        data = {"name": self.name, "cells": [list(c) for c in self.cells]}
+        if self.pieces != SOMA:
+            data["pieces"] = self.pieces.to_json()
+        return data
+
+    @staticmethod
+    def from_text(text: str, name: str = "shape", pieces: PieceSet = SOMA) -> "Shape":
+        """Parses the layered text format; errors give the offending line number."""
+        layers: list[list[tuple[int, str]]] = [[]]
+        for lineno, raw in enumerate(text.splitlines(), start=1):
+            line = raw.strip()
+            if line.startswith(";"):
+                body = line[1:].strip()
+                if body.lower().startswith("name:") and body[5:].strip():
+                    name = body[5:].strip()
+                continue
+            if not line:
+                if layers[-1]:
+                    layers.append([])
+                continue
+            bad = set(line) - {"#", "."}
+            if bad:
+                raise ShapeError(
+                    f"shape {name!r}: line {lineno} has {''.join(sorted(bad))!r}; "
+                    "rows may hold only '#' (cell) and '.' (empty)"
+                )
+            layers[-1].append((lineno, line))
+        layers = [layer for layer in layers if layer]
+        if not layers:
+            raise ShapeError(f"shape {name!r}: the text has no layers of '#'/'.' rows")
+        cells = []
+        for z, layer in enumerate(layers):
+            n = len(layer)
+            for i, (_, row) in enumerate(layer):
+                for x, ch in enumerate(row):
+                    if ch == "#":
+                        cells.append((x, n - 1 - i, z))
+        if not cells:
+            raise ShapeError(f"shape {name!r}: the text has no '#' cells")
+        return Shape(name, tuple(cells), pieces)
+
+    @staticmethod
+    def from_json(data, name: str = "shape", pieces: PieceSet | None = None) -> "Shape":
+        """Builds a shape from a parsed JSON object; `pieces` overrides the file's."""
+        if not isinstance(data, dict):
+            raise ShapeError(f"shape {name!r}: JSON must be an object with 'cells'")
+        name = str(data.get("name", name))
+        if "cells" not in data:
+            raise ShapeError(f"shape {name!r}: JSON object has no 'cells'")
+        if pieces is None:
+            pieces = _pieces_from_json(data.get("pieces"), name)
+        return Shape(name, data["cells"], pieces)
+
+    @staticmethod
+    def load(name_or_path: str | Path, pieces: PieceSet | None = None) -> "Shape":
+        """A library shape by name, or a `.json` / text file (any other extension)."""
+        key = str(name_or_path)
+        if key in library_names() and not Path(key).exists():
+            shape = library_shape(key)
+            return shape if pieces is None else Shape(shape.name, shape.cells, pieces)
+        path = Path(key)
+        if not path.exists():
+            raise ShapeError(
+                f"{key}: not a file and not a library shape (library: {', '.join(library_names())})"
+            )
+        try:
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError) as e:
+            raise ShapeError(f"{path}: cannot read shape file ({e})") from None
+        if path.suffix.lower() == ".json":
+            try:
+                data = json.loads(text)
+            except json.JSONDecodeError as e:
+                raise ShapeError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
+            try:
+                return Shape.from_json(data, name=path.stem, pieces=pieces)
+            except ShapeError as e:
+                raise ShapeError(f"{path}: {e}") from None
+        try:
+            return Shape.from_text(text, name=path.stem, pieces=SOMA if pieces is None else pieces)
+        except ShapeError as e:
+            raise ShapeError(f"{path}: {e}") from None
+
+
+def _pieces_from_json(value, shape_name: str) -> PieceSet:
+    if value is None:
+        return SOMA
+    try:
+        if isinstance(value, list) and all(isinstance(v, str) for v in value):
+            return SOMA.subset(value)
+        return PieceSet.from_json(value if isinstance(value, dict) else {"pieces": value})
+    except PieceError as e:
+        raise ShapeError(f"shape {shape_name!r}: {e}") from None
+
+
+@lru_cache(maxsize=1)
+def _library_data() -> dict[str, dict]:
+    text = resources.files("soma_drake.core").joinpath("data/shapes.json").read_text()
+    return {s["name"]: s for s in json.loads(text)["shapes"]}
+
+
+def library_names() -> tuple[str, ...]:
+    """Names of the shapes in the built-in library (cube first, then the paper's)."""
+    return tuple(_library_data())
+
+
+@lru_cache(maxsize=None)
+def library_shape(name: str) -> Shape:
+    """A named library shape built from the seven Soma pieces."""
+    data = _library_data()
+    if name not in data:
+        raise ShapeError(f"no library shape {name!r}; the library has {', '.join(data)}")
+    return Shape(name, tuple(map(tuple, data[name]["cells"])), SOMA)
+
+
+def paper_solution_count(name: str) -> int | None:
+    """The paper's count of distinct solutions for a library shape (Tables 1-2)."""
+    return _library_data().get(name, {}).get("paper_solutions")

@@ -147,24 +147,24 @@ class SolveResult:
 class PlacementTable:
     """Every placement of every piece inside a shape, plus the shape's symmetry action.
 
-    Placements are numbered in the order the search wants them: by lowest covered
-    cell, then by piece. Cells are numbered in `shape.cells` order (sorted x, y, z).
+    Cells are numbered in `shape.cells` order (sorted by x, then y, then z), which is
+    also the order in which the search fills them. Placements are numbered in the
+    order the search wants them: by lowest covered cell, then by piece, then by
+    orientation class and offset (x, y, z).
     """
 
-    def __init__(self, shape: Shape):
+    def __init__(self, shape: Shape, arrays: tuple | None = None):
         self.shape = shape
         pieces = shape.pieces
         self.n_cells = shape.size
         self.n_pieces = len(pieces)
+        self._placements: dict[int, Placement] = {}
+        if arrays is not None:  # built by the C kernel, in the same order as below
+            self.piece, self.label, self.offset, self.rows = arrays
+            self.start = self._start_table()
+            return
         ext = np.array(shape.extent)
-        cells = shape.cells_array[_search_order(shape.cells_array, ext)]
-        self.cells = tuple(map(tuple, cells.tolist()))  # cell i of the search, in shape coordinates
-        pad = max(int(p.cells_array.max()) for p in pieces) + 1
-        grid = np.full(ext + pad, -1, dtype=np.int64)
-        grid[cells[:, 0], cells[:, 1], cells[:, 2]] = np.arange(self.n_cells)
-        self.cells_array = cells
-        self._grid = grid
-
+        grid = self._grid
         offsets = np.stack(
             np.meshgrid(*[np.arange(n) for n in ext], indexing="ij"), axis=-1
         ).reshape(-1, 3)
@@ -199,10 +199,18 @@ class PlacementTable:
             self.offset = np.zeros((0, 3), dtype=np.int64)
             self.rows = np.zeros((0, k_max), dtype=np.int64)
         self.start = self._start_table()
-        self._placements: dict[int, Placement] = {}
 
     def __len__(self) -> int:
         return len(self.piece)
+
+    @cached_property
+    def _grid(self) -> np.ndarray:
+        """Cell index at each lattice point of the bounding box (padded), -1 outside."""
+        cells = self.shape.cells_array
+        pad = max(int(p.cells_array.max()) for p in self.shape.pieces) + 1
+        grid = np.full(np.array(self.shape.extent) + pad, -1, dtype=np.int64)
+        grid[cells[:, 0], cells[:, 1], cells[:, 2]] = np.arange(self.n_cells)
+        return grid
 
     def _start_table(self) -> np.ndarray:
         keys = self.rows[:, 0] * self.n_pieces + self.piece if len(self.piece) else self.piece
@@ -230,7 +238,7 @@ class PlacementTable:
     def placement(self, i: int) -> Placement:
         p = self._placements.get(i)
         if p is None:
-            cells = self.cells
+            cells = self.shape.cells
             row = self.rows[i]
             p = Placement(
                 piece=self.shape.pieces[int(self.piece[i])].name,
@@ -260,7 +268,7 @@ class PlacementTable:
         """
         mirror = self.shape.pieces.mirror_map
         sym = [g for g in self.shape.symmetries if g < 24 or mirror is not None]
-        c = self.cells_array
+        c = self.shape.cells_array
         perms, pmaps = [], []
         identity = np.arange(self.n_pieces)
         for g in sym:
@@ -310,16 +318,6 @@ class PlacementTable:
         _, first = np.unique(rows.ravel(), return_index=True)
         first.sort()
         return ids[first], fixes[first]
-
-
-SEARCH_AXES = (0, 1, 2)
-
-
-def _search_order(cells: np.ndarray, ext: np.ndarray) -> np.ndarray:
-    """Order in which the search fills cells: lexicographic in SEARCH_AXES (most
-    significant first)."""
-    keys = tuple(cells[:, a] for a in reversed(SEARCH_AXES))
-    return np.lexsort(keys)
 
 
 def _lexmin(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -420,20 +418,24 @@ def _pick_backend(table: PlacementTable, backend: str) -> tuple[str, callable]:
     return "c", _search_c
 
 
-def _solution_chunks(shape: Shape, backend: str, limit_per_rep: int = 0):
-    """Yields (table, name, plan, ids, fixes) per representative of the fixed piece."""
+def _prepare(shape: Shape, backend: str):
+    """The placement table, the backend's search function and the symmetry plan."""
     table = PlacementTable(shape)
     name, search = _pick_backend(table, backend)
-    plan = _choose_fixed_piece(table)
+    return table, name, search, _choose_fixed_piece(table)
+
+
+def _solution_chunks(table: PlacementTable, search, plan: _Plan, limit_per_rep: int = 0):
+    """Yields (ids, fixes) per representative of the fixed piece: the distinct solutions
+    found through it and, for each, how many symmetries fix it."""
     group_positions = np.arange(len(table.group[0]))
     seen: set[bytes] = set()
     for rep, stab in zip(plan.reps, plan.stabs):
         ids = search(table, plan.fixed, int(rep), limit_per_rep)
         if len(ids) == 0:
-            yield table, name, plan, ids, np.zeros(0, dtype=np.int64)
             continue
         if plan.subgroup_is_group and len(stab) == 1:
-            yield table, name, plan, ids, np.ones(len(ids), dtype=np.int64)
+            yield ids, np.ones(len(ids), dtype=np.int64)
             continue
         subgroup = stab if plan.subgroup_is_group else group_positions
         ids, fixes = table.reduce(ids, subgroup)
@@ -446,7 +448,7 @@ def _solution_chunks(shape: Shape, backend: str, limit_per_rep: int = 0):
                     seen.add(key)
                     keep.append(r)
             ids, fixes = ids[keep], fixes[keep]
-        yield table, name, plan, ids, fixes
+        yield ids, fixes
 
 
 def _canonical_key(table: PlacementTable, row: np.ndarray) -> bytes:
@@ -462,8 +464,9 @@ def _canonical_key(table: PlacementTable, row: np.ndarray) -> bytes:
 def iter_solutions(shape: Shape, *, backend: str = "auto") -> Iterator[Solution]:
     """Yields the distinct solutions lazily, one representative placement of the fixed
     piece at a time."""
-    for table, _, _, ids, _ in _solution_chunks(shape, backend):
-        for row in ids:
+    table, _, search, plan = _prepare(shape, backend)
+    for ids, _ in _solution_chunks(table, search, plan):
+        for row in ids.tolist():
             yield Solution(table, row)
 
 
@@ -471,18 +474,24 @@ def solve(shape: Shape, *, first: bool = False, backend: str = "auto") -> SolveR
     """Finds every distinct assembly solution of `shape` (or only the first).
 
     A shape with no solution gives a result with no solutions (`solvable` False),
-    not an error.
+    not an error. With the C kernel and at most 64 cells the whole solve runs in one
+    compiled call (`_exact_cover.solve_all`); otherwise the same steps run in NumPy
+    and Python. Both give the same solutions in the same order.
     """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if backend != "python" and _exact_cover is not None and shape.size <= 64:
+        return _solve_compiled(shape, first)
     t0 = time.perf_counter()
-    rows, raw, table, name, plan = [], 0, None, "python", None
-    for table, name, plan, ids, fixes in _solution_chunks(shape, backend, 1 if first else 0):
-        if len(ids):
-            rows.append(ids)
-            raw += int(np.sum(len(table.group[0]) // fixes))
-            if first:
-                break
+    table, name, search, plan = _prepare(shape, backend)
+    rows, raw = [], 0
+    for ids, fixes in _solution_chunks(table, search, plan, 1 if first else 0):
+        rows.append(ids)
+        raw += int(np.sum(len(table.group[0]) // fixes))
+        if first:
+            break
     seconds = time.perf_counter() - t0
-    solutions = tuple(Solution(table, r) for chunk in rows for r in chunk[: 1 if first else None])
+    solutions = tuple(Solution(table, r) for chunk in rows for r in chunk[: 1 if first else None].tolist())
     return SolveResult(
         shape=shape,
         solutions=solutions,
@@ -493,6 +502,69 @@ def solve(shape: Shape, *, first: bool = False, backend: str = "auto") -> SolveR
         backend=name,
         fixed_piece=shape.pieces[plan.fixed].name,
     )
+
+
+def _kernel_inputs(pieces: PieceSet) -> tuple:
+    """The shape-independent inputs of `solve_all` for a piece set (cached on it)."""
+    cached = pieces.__dict__.get("_solver_kernel_inputs")
+    if cached is None:
+        reps = [[cls[0] for cls in p.orientation_classes()] for p in pieces]
+        cells = np.concatenate(
+            [np.stack([p.oriented_cells(l) for l in r]).ravel() for p, r in zip(pieces, reps)]
+        )
+        mirror = pieces.mirror_map
+        cached = (
+            np.array([p.size for p in pieces], dtype=np.int32).tobytes(),
+            np.array([len(r) for r in reps], dtype=np.int32).tobytes(),
+            np.array([l for r in reps for l in r], dtype=np.int32).tobytes(),
+            cells.astype(np.int32).tobytes(),
+            b"" if mirror is None else np.array(mirror, dtype=np.int32).tobytes(),
+            OCTAHEDRAL_GROUP.astype(np.int32).tobytes(),
+        )
+        pieces.__dict__["_solver_kernel_inputs"] = cached
+    return cached
+
+
+def _solve_compiled(shape: Shape, first: bool) -> SolveResult:
+    t0 = time.perf_counter()
+    sizes, n_orients, labels, cells, mirror, mats = _kernel_inputs(shape.pieces)
+    ext = shape.extent
+    piece, label, offset, rows, sols, fixes, group, fixed = _exact_cover.solve_all(
+        shape.__dict__.get("_cells_int32") or _cells_bytes(shape), ext,
+        sizes, n_orients, labels, cells, mirror, mats, 1 if first else 0,
+    )
+    n_pieces = len(shape.pieces)
+    sol_ids = np.frombuffer(sols or b"", dtype=np.int32).reshape(-1, n_pieces)
+    fix = np.frombuffer(fixes or b"", dtype=np.int32)
+    group_size = len(group) // 4
+    raw = int(np.sum(group_size // fix)) if not first else None
+    seconds = time.perf_counter() - t0
+    k_max = max(p.size for p in shape.pieces)
+    table = PlacementTable(
+        shape,
+        arrays=(
+            np.frombuffer(piece, dtype=np.int32).astype(np.int64),
+            np.frombuffer(label, dtype=np.int32).astype(np.int64),
+            np.frombuffer(offset, dtype=np.int32).reshape(-1, 3).astype(np.int64),
+            np.frombuffer(rows, dtype=np.int32).reshape(-1, k_max).astype(np.int64),
+        ),
+    )
+    return SolveResult(
+        shape=shape,
+        solutions=tuple(Solution(table, r) for r in sol_ids.tolist()),
+        raw_count=raw,
+        symmetry_order=group_size,
+        seconds=seconds,
+        complete=not first,
+        backend="c",
+        fixed_piece=shape.pieces[fixed].name,
+    )
+
+
+def _cells_bytes(shape: Shape) -> bytes:
+    data = np.ascontiguousarray(shape.cells_array, dtype=np.int32).tobytes()
+    shape.__dict__["_cells_int32"] = data
+    return data
 
 
 def verify_solution(shape: Shape, solution: Solution) -> None:

@@ -40,5 +40,6 @@ def run(args) -> int:
         f"{result.seconds * 1e3:.2f} ms ({result.backend} kernel, {result.fixed_piece} fixed)"
     )
     for i, sol in enumerate(result.solutions[: args.show]):
-        print(f"  {i + 1}: " + "  ".join(f"{p.piece}@{p.offset}/o{p.label}" for p in sol.placements))
+        print(f"\nsolution {i + 1}: " + "  ".join(f"{p.piece}@{p.offset}/o{p.label}" for p in sol.placements))
+        print(sol.to_text())
     return 0

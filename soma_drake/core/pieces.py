@@ -100,8 +100,25 @@ def parse_cells(raw, what: str, error: type[Exception]) -> tuple[Cell, ...]:
     return tuple(cells)
 
 
+class CellSet:
+    """Shared by pieces and shapes: `cells` as a tuple of integer triples."""
+
+    cells: tuple[Cell, ...]
+
+    @property
+    def size(self) -> int:
+        return len(self.cells)
+
+    @cached_property
+    def cells_array(self) -> np.ndarray:
+        """The cells as a read-only (n, 3) int64 array."""
+        a = np.array(self.cells, dtype=np.int64)
+        a.setflags(write=False)
+        return a
+
+
 @dataclass(frozen=True)
-class Piece:
+class Piece(CellSet):
     """A polycube piece: a name, its cells in the body frame, and a display colour."""
 
     name: str
@@ -125,16 +142,6 @@ class Piece:
     def __hash__(self):
         return hash((self.name, self.cells))
 
-    @property
-    def size(self) -> int:
-        return len(self.cells)
-
-    @cached_property
-    def cells_array(self) -> np.ndarray:
-        a = np.array(self.cells, dtype=np.int64)
-        a.setflags(write=False)
-        return a
-
     @cached_property
     def _orientation_table(self) -> "_OrientationTable":
         return _OrientationTable.build(self.cells_array)
@@ -157,7 +164,13 @@ class Piece:
 
     def is_stable(self, label: int) -> bool:
         """True when orientation `label` rests stably on a flat table."""
-        return self._orientation_table.stable[self._label_index(label)]
+        return self._stability[self._label_index(label)]
+
+    @cached_property
+    def _stability(self) -> tuple[bool, ...]:
+        # One hull per orientation class, shared by its labels.
+        by_class = {cls: resting_is_stable(self.oriented_cells(cls[0])) for cls in self.orientation_classes()}
+        return tuple(by_class[self.equivalent_labels(l)] for l in LABELS)
 
     def stable_labels(self) -> tuple[int, ...]:
         """Every label (1..24) whose orientation rests stably on a flat table."""
@@ -187,7 +200,6 @@ class _OrientationTable:
     classes: tuple[tuple[int, ...], ...]
     canonical: tuple[int, ...]
     class_of: tuple[tuple[int, ...], ...]
-    stable: tuple[bool, ...]
 
     @staticmethod
     def build(cells: np.ndarray) -> "_OrientationTable":
@@ -205,8 +217,7 @@ class _OrientationTable:
             for l in cls:
                 class_of[l - 1] = cls
         canonical = tuple(cls[0] for cls in class_of)
-        stable = tuple(resting_is_stable(c) for c in oriented)
-        return _OrientationTable(tuple(oriented), classes, canonical, tuple(class_of), stable)
+        return _OrientationTable(tuple(oriented), classes, canonical, tuple(class_of))
 
 
 def support_polygon(cells: np.ndarray) -> np.ndarray:

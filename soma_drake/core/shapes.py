@@ -24,13 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
-from soma_drake.core.pieces import SOMA, Cell, PieceSet, is_face_connected, parse_cells
+from soma_drake.core.pieces import SOMA, Cell, CellSet, PieceSet, is_face_connected, normalize_cells, parse_cells
 from soma_drake.core.rotations import OCTAHEDRAL_GROUP
 from soma_drake.errors import PieceError, ShapeError
 
 
 @dataclass(frozen=True)
-class Shape:
+class Shape(CellSet):
     """A target shape: a face-connected set of unit cells built from a piece set."""
 
     name: str
@@ -50,23 +50,10 @@ class Shape:
                 f"shape {self.name!r}: has {len(cells)} cells but the piece set "
                 f"{self.pieces.name!r} ({', '.join(self.pieces.names)}) has {self.pieces.total_cells}"
             )
-        a = np.array(cells, dtype=np.int64)
-        a -= a.min(axis=0)
-        order = np.lexsort((a[:, 2], a[:, 1], a[:, 0]))
-        object.__setattr__(self, "cells", tuple(map(tuple, a[order].tolist())))
+        object.__setattr__(self, "cells", tuple(map(tuple, normalize_cells(np.array(cells)).tolist())))
 
     def __hash__(self):
         return hash((self.name, self.cells, self.pieces.names))
-
-    @property
-    def size(self) -> int:
-        return len(self.cells)
-
-    @cached_property
-    def cells_array(self) -> np.ndarray:
-        a = np.array(self.cells, dtype=np.int64)
-        a.setflags(write=False)
-        return a
 
     @property
     def extent(self) -> tuple[int, int, int]:

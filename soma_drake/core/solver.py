@@ -74,7 +74,7 @@ class Solution:
 
     def __init__(self, table: "PlacementTable", ids: Sequence[int]):
         self._table = table
-        self._ids = tuple(int(i) for i in ids)
+        self._ids = tuple(ids.tolist() if isinstance(ids, np.ndarray) else map(int, ids))
 
     @property
     def placements(self) -> tuple[Placement, ...]:
@@ -93,6 +93,19 @@ class Solution:
 
     def to_json(self) -> dict:
         return {"placements": [p.to_json() for p in self.placements]}
+
+    def to_text(self) -> str:
+        """The shape's layers (bottom first, as in the shape text format) with each cell
+        shown by the first letter of the piece covering it."""
+        nx, ny, nz = self.shape.extent
+        grid = np.full((nx, ny, nz), ".", dtype="<U1")
+        for p in self.placements:
+            for x, y, z in p.cells:
+                grid[x, y, z] = p.piece[0]
+        return "\n\n".join(
+            "\n".join("".join(grid[x, y, z] for x in range(nx)) for y in reversed(range(ny)))
+            for z in range(nz)
+        )
 
     def __eq__(self, other):
         return isinstance(other, Solution) and self._table is other._table and self._ids == other._ids

@@ -21,14 +21,16 @@ COMMANDS = {
 EXIT_BAD_INPUT = 2
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit 2, no usage dump
+class OneLineErrorParser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line and exit code 2 (no usage dump)."""
+
+    def error(self, message):
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="python -m soma_drake", description="Plan and build polycube assemblies.")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    parser = OneLineErrorParser(prog="python -m soma_drake", description="Plan and build polycube assemblies.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineErrorParser)
     sub.required = True
     for name, module_name in COMMANDS.items():
         module = importlib.import_module(module_name)

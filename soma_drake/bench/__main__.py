@@ -5,10 +5,10 @@ Each benchmark module defines `HELP`, `add_arguments(parser)` and `run(args) -> 
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import sys
 
+from soma_drake.cli import OneLineErrorParser
 from soma_drake.errors import SomaError
 
 BENCHMARKS = {
@@ -17,8 +17,8 @@ BENCHMARKS = {
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m soma_drake.bench")
-    sub = parser.add_subparsers(dest="bench", metavar="NAME")
+    parser = OneLineErrorParser(prog="python -m soma_drake.bench")
+    sub = parser.add_subparsers(dest="bench", metavar="NAME", parser_class=OneLineErrorParser)
     sub.required = True
     for name, module_name in BENCHMARKS.items():
         module = importlib.import_module(module_name)

@@ -16,6 +16,7 @@ optional, components in 0..1).
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -86,9 +87,12 @@ def parse_cells(raw, what: str, error: type[Exception]) -> tuple[Cell, ...]:
             raise error(f"{what}: cell {i} is {c!r}, not an [x, y, z] triple")
         triple = []
         for v in c:
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer, float, np.floating)):
-                raise error(f"{what}: cell {i} {list(c)!r} has a non-integer coordinate")
-            if float(v) != int(v):
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, np.integer, float, np.floating))
+                or not math.isfinite(v)
+                or float(v) != int(v)
+            ):
                 raise error(f"{what}: cell {i} {list(c)!r} has a non-integer coordinate")
             triple.append(int(v))
         cells.append(tuple(triple))
@@ -134,10 +138,7 @@ class Piece(CellSet):
             raise PieceError(f"piece {self.name!r}: cells are not face-connected")
         normalized = tuple(map(tuple, normalize_cells(np.array(cells)).tolist()))
         object.__setattr__(self, "cells", normalized)
-        color = tuple(float(c) for c in self.color)
-        if len(color) != 3 or not all(0.0 <= c <= 1.0 for c in color):
-            raise PieceError(f"piece {self.name!r}: color must be 3 numbers in 0..1, got {self.color!r}")
-        object.__setattr__(self, "color", color)
+        object.__setattr__(self, "color", _parse_color(self.color, self.name))
 
     def __hash__(self):
         return hash((self.name, self.cells))
@@ -192,6 +193,18 @@ class Piece(CellSet):
         if isinstance(label, bool) or not isinstance(label, (int, np.integer)) or not 1 <= label <= 24:
             raise PieceError(f"piece {self.name!r}: orientation label must be 1..24, got {label!r}")
         return int(label) - 1
+
+
+def _parse_color(color, name: str) -> tuple[float, float, float]:
+    bad = PieceError(f"piece {name!r}: color must be 3 numbers in 0..1, got {color!r}")
+    if isinstance(color, (str, bytes)) or not hasattr(color, "__len__") or len(color) != 3:
+        raise bad
+    if any(isinstance(c, bool) or not isinstance(c, (int, float, np.integer, np.floating)) for c in color):
+        raise bad
+    rgb = tuple(float(c) for c in color)
+    if not all(0.0 <= c <= 1.0 for c in rgb):
+        raise bad
+    return rgb
 
 
 @dataclass(frozen=True)
@@ -397,18 +410,34 @@ class PieceSet:
     def load(path: str | Path) -> "PieceSet":
         """Reads a piece-set JSON file; errors name the file."""
         path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise PieceError(f"{path}: no such pieces file") from None
-        except (OSError, UnicodeDecodeError) as e:
-            raise PieceError(f"{path}: cannot read pieces file ({e})") from None
-        except json.JSONDecodeError as e:
-            raise PieceError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
+        data = load_json(path, "pieces", PieceError)
         try:
             return PieceSet.from_json(data, name=path.stem)
         except PieceError as e:
             raise PieceError(f"{path}: {e}") from None
+
+
+def load_json(path: Path, what: str, error: type[Exception]):
+    """Reads a JSON file strictly (a repeated key in one object is an error, not a
+    silent overwrite). Errors name the file."""
+
+    def unique(pairs):
+        keys = [k for k, _ in pairs]
+        dup = sorted({k for k in keys if keys.count(k) > 1})
+        if dup:
+            raise error(f"{path}: key {dup[0]!r} appears twice in one object")
+        return dict(pairs)
+
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise error(f"{path}: no such {what} file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise error(f"{path}: cannot read {what} file ({e})") from None
+    try:
+        return json.loads(text, object_pairs_hook=unique)
+    except json.JSONDecodeError as e:
+        raise error(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
 
 
 def _looks_like_cells(value) -> bool:

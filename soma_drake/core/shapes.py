@@ -3,8 +3,9 @@
 Text format: horizontal layers of `#` (cell) and `.` (empty) rows, the bottom layer
 first, one blank line between layers. Within a layer the page is a map seen from
 above: character j of row i is the cell (x = j, y = rows - 1 - i), so +x runs to the
-right and +y up the page. Lines starting with `;` are comments; a first comment line
-`; name: NAME` names the shape.
+right and +y up the page. Every layer has the same number of rows (pad with `.`); a
+row may be shorter than others (missing characters are empty). Lines starting with
+`;` are comments; a comment `; name: NAME` names the shape.
 
 JSON format: ``{"name": ..., "cells": [[x, y, z], ...], "pieces": optional}`` where
 `pieces` is a piece set in the form `PieceSet.from_json` reads, or a list of Soma
@@ -24,7 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from soma_drake.core.pieces import SOMA, Cell, CellSet, PieceSet, is_face_connected, normalize_cells, parse_cells
+from soma_drake.core.pieces import (
+    SOMA, Cell, CellSet, PieceSet, is_face_connected, load_json, normalize_cells, parse_cells,
+)
 from soma_drake.core.rotations import OCTAHEDRAL_GROUP
 from soma_drake.errors import PieceError, ShapeError
 
@@ -127,6 +130,12 @@ class Shape(CellSet):
         layers = [layer for layer in layers if layer]
         if not layers:
             raise ShapeError(f"shape {name!r}: the text has no layers of '#'/'.' rows")
+        for z, layer in enumerate(layers[1:], start=1):
+            if len(layer) != len(layers[0]):
+                raise ShapeError(
+                    f"shape {name!r}: layer {z + 1} (from line {layer[0][0]}) has {len(layer)} rows "
+                    f"but layer 1 has {len(layers[0])}; every layer needs the same rows (pad with '.')"
+                )
         cells = []
         for z, layer in enumerate(layers):
             n = len(layer)
@@ -162,19 +171,16 @@ class Shape(CellSet):
             raise ShapeError(
                 f"{key}: not a file and not a library shape (library: {', '.join(library_names())})"
             )
-        try:
-            text = path.read_text()
-        except (OSError, UnicodeDecodeError) as e:
-            raise ShapeError(f"{path}: cannot read shape file ({e})") from None
         if path.suffix.lower() == ".json":
-            try:
-                data = json.loads(text)
-            except json.JSONDecodeError as e:
-                raise ShapeError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
+            data = load_json(path, "shape", ShapeError)
             try:
                 return Shape.from_json(data, name=path.stem, pieces=pieces)
             except ShapeError as e:
                 raise ShapeError(f"{path}: {e}") from None
+        try:
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError) as e:
+            raise ShapeError(f"{path}: cannot read shape file ({e})") from None
         try:
             return Shape.from_text(text, name=path.stem, pieces=SOMA if pieces is None else pieces)
         except ShapeError as e:

@@ -96,12 +96,13 @@ class Solution:
 
     def to_text(self) -> str:
         """The shape's layers (bottom first, as in the shape text format) with each cell
-        shown by the first letter of the piece covering it."""
+        shown by the symbol of the piece covering it (see `piece_symbols`)."""
         nx, ny, nz = self.shape.extent
         grid = np.full((nx, ny, nz), ".", dtype="<U1")
+        symbols = piece_symbols(self.shape.pieces.names)
         for p in self.placements:
             for x, y, z in p.cells:
-                grid[x, y, z] = p.piece[0]
+                grid[x, y, z] = symbols[p.piece]
         return "\n\n".join(
             "\n".join("".join(grid[x, y, z] for x in range(nx)) for y in reversed(range(ny)))
             for z in range(nz)
@@ -116,6 +117,18 @@ class Solution:
     def __repr__(self):
         body = ", ".join(f"{p.piece}@{p.offset}/o{p.label}" for p in self.placements)
         return f"Solution({body})"
+
+
+def piece_symbols(names: Sequence[str]) -> dict[str, str]:
+    """One character per piece: its name if all names are distinct single characters
+    (Soma's V, L, T, ...), else its first letter when those are distinct, else 1-9, a-z."""
+    if all(len(n) == 1 for n in names) and len(set(names)) == len(names):
+        return {n: n for n in names}
+    firsts = [n[0] for n in names]
+    if len(set(firsts)) == len(firsts) and "." not in firsts:
+        return dict(zip(names, firsts))
+    alphabet = "123456789abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ"
+    return {n: alphabet[i % len(alphabet)] for i, n in enumerate(names)}
 
 
 @dataclass(frozen=True)

@@ -1,17 +1,23 @@
 """Gripper models as configuration: the one source of truth for planner and Drake models.
 
-Grasp frame G (paper §5.3, DESIGN.md): origin midway between the two finger pads, at
-the centre of the grasped unit cube(s); fingers close along ±y_G; the gripper
+Grasp frame G (paper §5.3, DESIGN.md): origin on the wrist axis at the height of the
+pad centres, midway between the two finger pads; fingers close along ±y_G; the gripper
 approaches along -z_G, so z_G points from the block towards the wrist. A vertical
-pickup has z_G parallel to world +z.
+pickup has z_G parallel to world +z. The pads' centre line, and with it the centre
+of the grasped unit cube(s), is at x_G = finger_offset: the pad frame
+P = G * Trans(finger_offset, 0, 0) * Ry(tilt) holds the block rigidly during a move
+(tilt = 0 for the 1-DOF gripper).
 
 Finger geometry in G (each finger a box):
   x_G in [finger_offset - finger_width / 2, finger_offset + finger_width / 2]
-  y_G in [w / 2, w / 2 + finger_thickness] (and mirrored), w = the grasp width
+  y_G in [q, q + finger_thickness] (and mirrored), q = opening / 2 (the pad surface)
   z_G in [-pad_height / 2, finger_length - pad_height / 2]
 Above the fingers sits the palm (a box `palm_size`, centred on the wrist axis x_G =
 0, y_G = 0, from z_G = finger_length - pad_height / 2 upwards), then the wrist
 flange (tool0 of the UR5e) at z_G = finger_length - pad_height / 2 + palm_size[2].
+The planner checks these boxes, at the approach opening grasp width + 2 *
+grasp_clearance, for collisions; the 2-DOF fingertips (the pads) tilt about y_G,
+the finger bodies do not.
 
 Two grippers, both first-class (paper §3.1):
   * "2dof": the paper's custom parallel gripper; its fingertips turn about the
@@ -46,6 +52,8 @@ class GripperConfig:
     mass: float = 0.9  # kg, whole gripper
     max_force: float = 40.0  # N, grip force limit
     max_speed: float = 0.1  # m/s, finger speed
+    grasp_clearance: float = 0.005  # per side: approach opening = grasp width + 2 * this
+    wrist_size: tuple[float, float, float] = (0.075, 0.075, 0.10)  # flange + UR wrist 3 above the palm
 
     def __post_init__(self):
         if self.dof not in (1, 2):
@@ -55,6 +63,8 @@ class GripperConfig:
                 raise ConfigError(f"gripper {self.name!r}: {field_name} must be positive")
         if not 0 <= self.min_opening < self.max_opening:
             raise ConfigError(f"gripper {self.name!r}: need 0 <= min_opening < max_opening")
+        if self.grasp_clearance < 0:
+            raise ConfigError(f"gripper {self.name!r}: grasp_clearance must be >= 0")
         if self.dof == 1 and self.tilt_limit != 0:
             raise ConfigError(f"gripper {self.name!r}: a 1-DOF gripper cannot tilt its fingers")
         if self.dof == 2 and not 0 < self.tilt_limit <= math.pi:
@@ -63,6 +73,35 @@ class GripperConfig:
     @property
     def can_tilt(self) -> bool:
         return self.dof == 2
+
+    @property
+    def symmetric(self) -> bool:
+        """True when turning the gripper half a turn about z_G gives the same gripper."""
+        return self.finger_offset == 0.0
+
+    def opening_for(self, width: float) -> float:
+        """Approach opening for a grasp of `width` (metres)."""
+        return width + 2 * self.grasp_clearance
+
+    def can_grasp(self, width: float) -> bool:
+        """True when a block `width` wide fits between the open fingers and can be held."""
+        return self.min_opening <= width and self.opening_for(width) <= self.max_opening + 1e-12
+
+    def collision_boxes(self, opening: float) -> tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...]:
+        """(lo, hi) corners in G of the boxes the planner keeps clear: the two fingers at
+        `opening`, the palm, and the flange with the arm's last wrist link above it."""
+        h0 = self.finger_length - self.pad_height / 2
+        q = opening / 2
+        fx = (self.finger_offset - self.finger_width / 2, self.finger_offset + self.finger_width / 2)
+        fz = (-self.pad_height / 2, h0)
+        px, py, pz = self.palm_size
+        wx, wy, wz = self.wrist_size
+        return (
+            ((fx[0], q, fz[0]), (fx[1], q + self.finger_thickness, fz[1])),
+            ((fx[0], -q - self.finger_thickness, fz[0]), (fx[1], -q, fz[1])),
+            ((-px / 2, -py / 2, h0), (px / 2, py / 2, h0 + pz)),
+            ((-wx / 2, -wy / 2, h0 + pz), (wx / 2, wy / 2, h0 + pz + wz)),
+        )
 
     @property
     def flange_height(self) -> float:

@@ -11,6 +11,9 @@
  *   masks : bytes-like of uint64, one per placement, sorted by (lowest cell, piece)
  *   start : bytes-like of int32, n_cells * n_pieces + 1 offsets into masks
  *   returns bytes of int32 rows, n_pieces per solution: the placement chosen per piece
+ *
+ * solve_all (below) also prunes a branch as soon as a placement walls in an empty
+ * cell, or an empty pair of cells, that no remaining piece is small enough to fill.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -22,6 +25,7 @@ typedef struct {
     const int32_t *start;
     const uint64_t *adj; /* per placement: shape cells next to it (NULL: no pruning) */
     const uint64_t *nbr; /* per cell: its face neighbours in the shape */
+    int min_size;        /* cells of the smallest piece */
     int n_pieces;
     uint64_t full;
     int32_t chosen[64];
@@ -64,7 +68,11 @@ static int fill(Search *s, uint64_t filled, uint32_t used) {
                 while (around) {
                     int c = __builtin_ctzll(around);
                     around &= around - 1;
-                    if (!(s->nbr[c] & ~next)) { dead = 1; break; }
+                    uint64_t open = s->nbr[c] & ~next;
+                    if (!open) { dead = 1; break; }
+                    /* A two-cell pocket is as dead when every piece has three or more. */
+                    if (s->min_size >= 3 && !(open & (open - 1)) &&
+                        (s->nbr[__builtin_ctzll(open)] & ~next) == ((uint64_t)1 << c)) { dead = 1; break; }
                 }
                 if (dead) continue;
             }
@@ -223,7 +231,7 @@ static uint64_t image_mask(const Table *t, int g, const int32_t *row, int k) {
     return m;
 }
 
-/* Position of `mask` among piece j's placements (sorted masks in `pm`, ids in `pid`). */
+/* Index of `mask` among piece j's placements (masks sorted in `pm`, indices in `pid`). */
 static int32_t find_mask(const uint64_t *pm, const int32_t *pid, Py_ssize_t n, uint64_t mask) {
     Py_ssize_t lo = 0, hi = n;
     while (lo < hi) {
@@ -253,6 +261,56 @@ static int canonical(const Table *t, const unsigned char *lab, const int32_t *su
     return fixes;
 }
 
+static int32_t uf_find(int32_t *uf, int32_t x) {
+    while (uf[x] != x) { uf[x] = uf[uf[x]]; x = uf[x]; }
+    return x;
+}
+
+static void uf_union(int32_t *uf, int32_t a, int32_t b) {
+    a = uf_find(uf, a);
+    b = uf_find(uf, b);
+    if (a < b) uf[b] = a; else if (b < a) uf[a] = b;
+}
+
+/* Multiplication table of the 48-element octahedral group (indices of group_mats). */
+static int oh_mul[48][48];
+static int oh_ready = 0;
+
+static void oh_init(const int32_t *mats) {
+    for (int a = 0; a < 48; a++)
+        for (int b = 0; b < 48; b++) {
+            int32_t p[9];
+            for (int r = 0; r < 3; r++)
+                for (int c = 0; c < 3; c++)
+                    p[3 * r + c] = mats[9 * a + 3 * r] * mats[9 * b + c] + mats[9 * a + 3 * r + 1] * mats[9 * b + 3 + c] +
+                                   mats[9 * a + 3 * r + 2] * mats[9 * b + 6 + c];
+            oh_mul[a][b] = -1;
+            for (int q = 0; q < 48; q++)
+                if (memcmp(p, mats + 9 * q, sizeof(p)) == 0) { oh_mul[a][b] = q; break; }
+        }
+    oh_ready = 1;
+}
+
+/* A generating set (positions in t->group) of the subgroup `sub`, chosen greedily. */
+static int subgroup_generators(const Table *t, const int *sub, int n_sub, int *gens) {
+    int in_closure[48] = {0};
+    int closure[48], n_closure = 1, n_gens = 0;
+    closure[0] = 0; /* OCTAHEDRAL_GROUP[0] is the identity */
+    in_closure[0] = 1;
+    for (int a = 0; a < n_sub; a++) {
+        int e = t->group[sub[a]];
+        if (in_closure[e]) continue;
+        gens[n_gens++] = sub[a];
+        for (int q = 0; q < n_closure; q++) { /* closure grows while we walk it */
+            for (int g = 0; g < n_gens; g++) {
+                int y = oh_mul[closure[q]][t->group[gens[g]]];
+                if (y >= 0 && !in_closure[y]) { in_closure[y] = 1; closure[n_closure++] = y; }
+            }
+        }
+    }
+    return n_gens;
+}
+
 static PyObject *solve_all(PyObject *self, PyObject *args) {
     Py_buffer b_cells, b_sizes, b_norient, b_olabels, b_ocells, b_mirror, b_mats;
     int ex, ey, ez;
@@ -265,7 +323,7 @@ static PyObject *solve_all(PyObject *self, PyObject *args) {
     memset(&t, 0, sizeof(t));
     int32_t *grid = NULL, *gen = NULL, *count = NULL;
     uint64_t *pm = NULL;
-    int32_t *pid = NULL, *orbit_ids = NULL, *best_reps = NULL, *best_stabs = NULL, *cur_reps = NULL, *cur_stabs = NULL;
+    int32_t *pid = NULL, *orbit_ids = NULL, *uf = NULL, *best_reps = NULL, *best_stabs = NULL, *cur_reps = NULL, *cur_stabs = NULL;
     unsigned char *lab = NULL, *canon = NULL, *tmp = NULL;
     int32_t *best_nstab = NULL;
     uint64_t *adj = NULL;
@@ -288,6 +346,7 @@ static PyObject *solve_all(PyObject *self, PyObject *args) {
         PyErr_SetString(PyExc_ValueError, "_exact_cover.solve_all: inconsistent arguments");
         goto done;
     }
+    if (!oh_ready) oh_init(mats);
     t.n_cells = n_cells;
     t.n_pieces = n_pieces;
     t.kmax = 0;
@@ -424,11 +483,12 @@ static PyObject *solve_all(PyObject *self, PyObject *args) {
     pm = (uint64_t *)PyMem_RawMalloc(np_alloc * sizeof(uint64_t));
     pid = (int32_t *)PyMem_RawMalloc(np_alloc * sizeof(int32_t));
     orbit_ids = (int32_t *)PyMem_RawMalloc(np_alloc * sizeof(int32_t));
+    uf = (int32_t *)PyMem_RawMalloc(np_alloc * sizeof(int32_t));
     best_reps = (int32_t *)PyMem_RawMalloc(np_alloc * sizeof(int32_t));
     best_stabs = (int32_t *)PyMem_RawMalloc(np_alloc * 48 * sizeof(int32_t));
     cur_reps = (int32_t *)PyMem_RawMalloc(np_alloc * sizeof(int32_t));
     cur_stabs = (int32_t *)PyMem_RawMalloc(np_alloc * 48 * sizeof(int32_t));
-    if (!pm || !pid || !orbit_ids || !best_reps || !best_stabs || !cur_reps || !cur_stabs) { mem_error = 1; goto done; }
+    if (!pm || !pid || !orbit_ids || !uf || !best_reps || !best_stabs || !cur_reps || !cur_stabs) { mem_error = 1; goto done; }
     best_nstab = (int32_t *)PyMem_RawMalloc(np_alloc * sizeof(int32_t));
     int32_t *cur_nstab = (int32_t *)PyMem_RawMalloc(np_alloc * sizeof(int32_t));
     if (!best_nstab || !cur_nstab) { PyMem_RawFree(best_nstab); PyMem_RawFree(cur_nstab); mem_error = 1; goto done; }
@@ -443,26 +503,33 @@ static PyObject *solve_all(PyObject *self, PyObject *args) {
         int not_full = n_sub != t.n_group;
         /* A piece that a reflection maps elsewhere is taken only when nothing else is left. */
         if (fixed >= 0 && not_full > best_not_full) continue;
-        for (Py_ssize_t i = 0; i < n; i++) { pm[i] = t.masks[orbit_ids[i]]; pid[i] = orbit_ids[i]; }
+        for (Py_ssize_t i = 0; i < n; i++) { pm[i] = t.masks[orbit_ids[i]]; pid[i] = (int32_t)i; }
         for (Py_ssize_t i = 1; i < n; i++) { /* insertion sort by mask: n is a few hundred */
             uint64_t m = pm[i]; int32_t d = pid[i]; Py_ssize_t q = i;
             while (q > 0 && pm[q - 1] > m) { pm[q] = pm[q - 1]; pid[q] = pid[q - 1]; q--; }
             pm[q] = m; pid[q] = d;
         }
+        /* Orbits are the connected components of the subgroup's generators acting on
+         * the placements (union-find, the smaller id is the root); each root is its
+         * orbit's representative, and only representatives need their stabilizer. */
+        int gens[48], n_gens = subgroup_generators(&t, sub, n_sub, gens);
+        for (Py_ssize_t i = 0; i < n; i++) uf[i] = (int32_t)i;
+        for (int a = 0; a < n_gens; a++) {
+            for (Py_ssize_t i = 0; i < n; i++) {
+                const int32_t *row = t.rows + (Py_ssize_t)orbit_ids[i] * kmax;
+                int32_t img = find_mask(pm, pid, n, image_mask(&t, gens[a], row, sizes[j]));
+                if (img >= 0) uf_union(uf, (int32_t)i, img);
+            }
+        }
         Py_ssize_t n_reps = 0, n_nontrivial = 0;
         for (Py_ssize_t i = 0; i < n; i++) {
-            int32_t me = orbit_ids[i];
-            const int32_t *row = t.rows + (Py_ssize_t)me * kmax;
-            int32_t mn = me;
+            if (uf_find(uf, (int32_t)i) != i) continue;
+            const int32_t *row = t.rows + (Py_ssize_t)orbit_ids[i] * kmax;
             int n_st = 0;
             int32_t st[48];
-            for (int a = 0; a < n_sub; a++) {
-                int32_t img = find_mask(pm, pid, n, image_mask(&t, sub[a], row, sizes[j]));
-                if (img < mn) mn = img;
-                if (img == me) st[n_st++] = sub[a];
-            }
-            if (mn != me) continue;
-            cur_reps[n_reps] = me;
+            for (int a = 0; a < n_sub; a++)
+                if (find_mask(pm, pid, n, image_mask(&t, sub[a], row, sizes[j])) == i) st[n_st++] = sub[a];
+            cur_reps[n_reps] = orbit_ids[i];
             cur_nstab[n_reps] = n_st;
             memcpy(cur_stabs + n_reps * 48, st, n_st * sizeof(int32_t));
             if (n_st > 1) n_nontrivial++;
@@ -494,6 +561,7 @@ static PyObject *solve_all(PyObject *self, PyObject *args) {
     s.start = t.start;
     s.adj = min_size >= 2 ? adj : NULL;
     s.nbr = nbr;
+    s.min_size = min_size;
     s.n_pieces = n_pieces;
     s.full = ~(uint64_t)0;
     uint64_t outside = n_cells == 64 ? 0 : (~(uint64_t)0) << n_cells;
@@ -546,7 +614,7 @@ done:
     if (mem_error && !PyErr_Occurred()) PyErr_NoMemory();
     table_free(&t);
     PyMem_RawFree(grid); PyMem_RawFree(gen); PyMem_RawFree(count);
-    PyMem_RawFree(pm); PyMem_RawFree(pid); PyMem_RawFree(orbit_ids);
+    PyMem_RawFree(pm); PyMem_RawFree(pid); PyMem_RawFree(orbit_ids); PyMem_RawFree(uf);
     PyMem_RawFree(best_reps); PyMem_RawFree(best_stabs); PyMem_RawFree(cur_reps); PyMem_RawFree(cur_stabs);
     PyMem_RawFree(lab); PyMem_RawFree(canon); PyMem_RawFree(tmp);
     PyMem_RawFree(best_nstab);

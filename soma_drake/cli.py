@@ -16,6 +16,7 @@ from soma_drake.errors import SomaError
 #: Subcommand name -> module implementing it.
 COMMANDS = {
     "solve": "soma_drake.commands.solve",
+    "plan": "soma_drake.commands.plan",
 }
 
 EXIT_BAD_INPUT = 2

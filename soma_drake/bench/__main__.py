@@ -13,6 +13,8 @@ from soma_drake.errors import SomaError
 
 BENCHMARKS = {
     "solve": "soma_drake.bench.solve",
+    "plan": "soma_drake.bench.plan",
+    "perception": "soma_drake.bench.perception",
 }
 
 

@@ -1,0 +1,98 @@
+# Named scenarios of the simulated station (soma_drake.station.scenario.Scenario).
+# Load one with `load_scenario("diagrams/sim.yaml", "default")`; override fields with
+# --scenario_text "{gripper: 1dof, random_seed: 3}". Frames: W = table frame T,
+# table top at z = 0; the UR5e base sits at the origin facing +x.
+
+.base: &base
+  random_seed: 0
+  plant_config:
+    time_step: 0.002
+    discrete_contact_approximation: sap
+    contact_model: hydroelastic_with_fallback
+  simulator_config:
+    target_realtime_rate: 0.0
+    publish_every_time_step: false
+  directives:
+  - add_model:
+      name: table
+      file: package://soma_drake/table/table.sdf
+  - add_weld:
+      parent: world
+      child: table::top
+  - add_model:
+      name: ur5e
+      file: package://soma_drake/ur5e/ur5e.urdf
+  - add_weld:
+      parent: world
+      child: ur5e::base
+      X_PC:
+        rotation: !Rpy { deg: [0, 0, 180] }
+  ur5e_initial_q: [-0.65, -2.37, 2.14, -1.34, -1.5708, -0.65]
+  model_drivers:
+    ur5e: !Ur5eSimDriver {}
+    gripper: !GripperSimDriver {}
+  target_shape: cube
+  # Target footprint centre and yaw (soma_drake.core.layout.Layout's target).
+  build_area: [0.42, -0.22, 0.0]
+  random_blocks:
+    region: [0.20, 0.70, -0.40, 0.40]
+  cameras:
+    cam_ceiling:
+      name: cam_ceiling
+      width: 1920
+      height: 1440
+      focal: !FovDegrees { y: 40.0 }
+      z_near: 0.5
+      z_far: 2.0
+      clipping_near: 0.3
+      clipping_far: 3.0
+      X_PB:
+        base_frame: world
+        translation: [0.45, 0.0, 1.10]
+        rotation: !Rpy { deg: [180, 0, -90] }
+      rgb: true
+      depth: false
+      background: { rgba: [0.9, 0.9, 0.9, 1.0] }
+    cam_wrist:
+      # Intel RealSense SR305-like: 640x480, 69 x 54 deg, 0.2 - 1.5 m.
+      name: cam_wrist
+      width: 640
+      height: 480
+      focal: !FovDegrees { y: 54.0 }
+      z_near: 0.1
+      z_far: 1.5
+      clipping_near: 0.05
+      clipping_far: 3.0
+      X_PB:
+        base_frame: gripper::body
+        translation: [-0.055, 0.0, 0.04]
+        # beside the palm, looking along the gripper axis (-z_G), clear of the fingers
+        rotation: !Rpy { deg: [0, 0, 0] }
+      rgb: true
+      depth: true
+      label: true
+  visualization:
+    publish_period: 0.04
+    publish_proximity: false
+    publish_contacts: false
+    publish_inertia: false
+    enable_meshcat_creation: false
+
+# UR5e + the paper's 2-DOF tilting-finger gripper, cube target, the seven Soma
+# pieces at random stable poses.
+default:
+  <<: *base
+  gripper: 2dof
+
+# The same station with the Robotiq-2F-85-sized 1-DOF gripper (off-centre fingers).
+one_dof:
+  <<: *base
+  gripper: 1dof
+
+# A minimal scene for the pick test and demo: one T block in front of the robot.
+pick:
+  <<: *base
+  gripper: 2dof
+  random_blocks: null
+  blocks:
+  - { piece: T, label: 1, x: 0.45, y: 0.05, yaw: 0.0 }

@@ -1,0 +1,249 @@
+"""`python -m soma_drake.bench perception`: accuracy and speed of both perception pipelines.
+
+Renders seeded random scenes (all seven Soma pieces in random stable orientations and
+yaws, `soma_drake.core.layout.random_layout`) with the simulated sensor faults of
+`soma_drake.perception.sensor_noise`, and example target assemblies (every library
+shape, built from a solver solution at a random pose), then runs
+
+  * the depth pipeline (§4.2): wrist-camera overview at 0.62 m, a close-up at 0.25 m
+    above every block, four 35-degree tilted views around ambiguous blocks, fused;
+  * the RGB pipeline (§4.1): one 1600 x 1200 ceiling image from 1.2 m, colour
+    segmentation calibrated once on a separate clean scene;
+  * target-shape detection: a top view and eight tilted views of each assembly,
+
+and prints type and orientation accuracy, position error (mean and worst, mm), yaw
+error (mean and worst, degrees) for blocks lying flat, target-shape cell accuracy,
+and the detection time per view. The paper's figures are printed next to ours.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import platform
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from soma_drake.core.layout import random_layout
+from soma_drake.core.pieces import SOMA
+from soma_drake.core.poses import cell_centres, make_transform, placement_pose, rot_z
+from soma_drake.core.shapes import library_names, library_shape
+from soma_drake.core.solver import solve
+
+HELP = "accuracy and speed of the depth and RGB block detectors and of target-shape detection"
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--scenes", type=_positive_int, default=50, metavar="N",
+                   help="random block scenes (default: 50)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first scene (default: 0)")
+    p.add_argument("--shapes", default="all",
+                   help="comma-separated library shapes for target detection, 'all' or 'none'")
+    p.add_argument("--no-noise", action="store_true", help="clean images (no simulated sensor faults)")
+    p.add_argument("--no-rgb", action="store_true", help="skip the ceiling-camera RGB pipeline")
+    p.add_argument("--verbose", action="store_true", help="print every wrong or ambiguous block")
+
+
+def _pose_errors(piece, truth, det):
+    """(orientation ok, position error m, yaw error rad) of a detection against the truth."""
+    X_t = truth.X_TB(piece)
+    X_e = det.X_TB(SOMA)
+    a = cell_centres(piece, X_t)
+    b = cell_centres(piece, X_e)
+    d = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2)
+    # Same cells (up to the pose error) <=> same physical orientation class.
+    ok = bool(np.all(d.min(axis=1) < 0.3 * 0.025) and np.all(d.min(axis=0) < 0.3 * 0.025))
+    pos = math.hypot(det.x - truth.x, det.y - truth.y)
+    q = math.pi / 2
+    dyaw = (det.yaw - truth.yaw + q / 2) % q - q / 2
+    return ok, pos, abs(dyaw)
+
+
+class _Stats:
+    def __init__(self):
+        self.blocks = 0
+        self.type_ok = 0
+        self.orient_ok = 0
+        self.ambiguous = 0
+        self.ambiguous_right = 0
+        self.pos: list[float] = []
+        self.yaw: list[float] = []
+        self.issues = 0
+
+    def add(self, layout, detections, verbose: bool, tag: str, seed: int):
+        by_piece = detections.by_piece()
+        for truth in layout.blocks:
+            piece = SOMA[truth.piece]
+            self.blocks += 1
+            det = by_piece.get(truth.piece)
+            if det is None or math.hypot(det.x - truth.x, det.y - truth.y) > 0.025:
+                if verbose:
+                    print(f"  {tag} scene {seed}: {truth.piece} not found", file=sys.stderr)
+                continue
+            self.type_ok += 1
+            ok, pos, dyaw = _pose_errors(piece, truth, det)
+            if det.ambiguous:
+                self.ambiguous += 1
+                self.ambiguous_right += ok
+            elif ok:
+                self.orient_ok += 1
+                self.pos.append(pos)
+                self.yaw.append(dyaw)
+            if verbose and (not ok or det.ambiguous or pos > 0.0005 or dyaw > math.radians(0.5)):
+                print(f"  {tag} scene {seed}: {truth.piece} label {truth.label} -> {det.label} "
+                      f"ambiguous={det.ambiguous} {det.alternatives} pos {pos * 1e3:.3f} mm "
+                      f"yaw {math.degrees(dyaw):.3f} deg", file=sys.stderr)
+        self.issues += sum(1 for i in detections.issues if i.kind != "missing_piece")
+
+    def rows(self):
+        n = max(self.blocks, 1)
+        unamb = self.blocks - self.ambiguous
+        pos = np.array(self.pos) * 1e3
+        yaw = np.degrees(np.array(self.yaw))
+        return [
+            ("blocks", f"{self.blocks}"),
+            ("type correct", f"{self.type_ok}/{self.blocks} ({100 * self.type_ok / n:.1f} %)"),
+            ("orientation correct (unambiguous)", f"{self.orient_ok}/{unamb} ({100 * self.orient_ok / max(unamb, 1):.1f} %)"),
+            ("flagged ambiguous", f"{self.ambiguous} (best guess right: {self.ambiguous_right})"),
+            ("position error mean / worst (mm)", f"{pos.mean():.3f} / {pos.max():.3f}" if len(pos) else "-"),
+            ("yaw error mean / worst (deg)", f"{yaw.mean():.3f} / {yaw.max():.3f}" if len(yaw) else "-"),
+            ("issues reported (not missing)", f"{self.issues}"),
+        ]
+
+
+def _same_cells_up_to_yaw(a, b) -> tuple[bool, float]:
+    """(exact, Jaccard cell accuracy) of cell sets a, b, best over the 4 quarter turns."""
+    A = np.array(a, dtype=np.int64)
+    B = {tuple(c) for c in b}
+    best = 0.0
+    exact = False
+    for k in range(4):
+        R = np.rint(rot_z(k * math.pi / 2)).astype(np.int64)
+        c = A @ R.T
+        c -= c.min(axis=0)
+        S = {tuple(x) for x in c}
+        j = len(S & B) / max(len(S | B), 1)
+        best = max(best, j)
+        exact |= S == B
+    return exact, best
+
+
+def run(args) -> int:
+    # Imported here: Drake rendering is only needed when the benchmark runs.
+    from soma_drake.perception.color_segmentation import LabColorSegmenter
+    from soma_drake.perception.depth_detector import DepthBlockDetector
+    from soma_drake.perception.pipeline import survey_blocks, survey_target
+    from soma_drake.perception.render_scene import (RenderScene, SceneBlock, ceiling_camera_config,
+                                                    wrist_camera_config)
+    from soma_drake.perception.rgb_detector import RgbBlockDetector
+    from soma_drake.perception.sensor_noise import ColorNoiseConfig, DepthNoiseConfig, noisy_view
+    from soma_drake.perception.views import look_at_pose
+
+    depth_noise = None if args.no_noise else DepthNoiseConfig()
+    color_noise = None if args.no_noise else ColorNoiseConfig()
+    wrist = wrist_camera_config()
+    ceiling = ceiling_camera_config()
+    X_ceiling = look_at_pose((0.45, 0.0), 1.2, yaw=math.pi / 2)
+    detector = DepthBlockDetector(SOMA)
+
+    rgb = None
+    if not args.no_rgb:
+        # Colour calibration: one clean reference image with known block masks.
+        cal = random_layout(SOMA, 10_000)
+        scene = RenderScene([SceneBlock(SOMA[b.piece], b.X_TB(SOMA[b.piece])) for b in cal.blocks])
+        v = scene.render(ceiling, X_ceiling)
+        mask = np.full(v.labels.shape, -1)
+        for i, b in enumerate(cal.blocks):
+            mask[v.labels == i] = SOMA.index(b.piece)
+        rgb = RgbBlockDetector(SOMA, LabColorSegmenter.calibrate([v.rgb], [mask], SOMA.names))
+
+    depth_stats, rgb_stats = _Stats(), _Stats()
+    view_times, rgb_times, fused_times = [], [], []
+    t_start = time.perf_counter()
+    for k in range(args.scenes):
+        seed = args.seed + k
+        layout = random_layout(SOMA, seed)
+        scene = RenderScene([SceneBlock(SOMA[b.piece], b.X_TB(SOMA[b.piece])) for b in layout.blocks])
+        rng = np.random.default_rng(seed)
+
+        def capture(name, X_TC, scene=scene, rng=rng):
+            return noisy_view(scene.render(wrist, X_TC, name=name), rng, depth_noise)
+
+        survey = survey_blocks(capture, detector)
+        depth_stats.add(layout, survey.detections, args.verbose, "depth", seed)
+        view_times += survey.view_times
+        fused_times.append(survey.detections.time_s)
+        if rgb is not None:
+            v = noisy_view(scene.render(ceiling, X_ceiling, name="ceiling"), rng, color=color_noise)
+            det = rgb.detect(v)
+            rgb_times.append(det.time_s)
+            rgb_stats.add(layout, det, args.verbose, "rgb", seed)
+        print(f"scene {k + 1}/{args.scenes} done ({time.perf_counter() - t_start:.0f} s)", file=sys.stderr)
+
+    names = [] if args.shapes == "none" else (list(library_names()) if args.shapes == "all"
+                                              else [s.strip() for s in args.shapes.split(",")])
+    target_rows = []
+    rng = np.random.default_rng(args.seed)
+    for name in names:
+        shape = library_shape(name)
+        sol = solve(shape, first=True).solutions[0]
+        yaw = float(rng.uniform(0, math.pi / 2))
+        centre = np.array([float(rng.uniform(0.38, 0.5)), float(rng.uniform(-0.25, -0.15))])
+        ext = np.array(shape.extent[:2]) * 0.025 / 2
+        X_TS = make_transform(rot_z(yaw), np.append(centre - rot_z(yaw)[:2, :2] @ ext, 0.0))
+        blocks = [SceneBlock(SOMA[p.piece], X_TS @ placement_pose(SOMA[p.piece], p.label, p.offset))
+                  for p in sol.placements]
+        scene = RenderScene(blocks)
+        trng = np.random.default_rng(args.seed + 7919)
+
+        def capture(vname, X_TC, scene=scene, trng=trng):
+            return noisy_view(scene.render(wrist, X_TC, name=vname), trng, depth_noise)
+
+        guess = centre + rng.normal(0, 0.01, 2)     # where a person says the example is
+        t0 = time.perf_counter()
+        obs = survey_target(capture, guess, SOMA, name=name)
+        dt = time.perf_counter() - t0
+        exact, jac = _same_cells_up_to_yaw(obs.cells, shape.cells)
+        target_rows.append((name, exact, jac, len(obs.unobservable), obs.shape is not None, dt))
+
+    print(f"# soma_drake perception benchmark ({args.scenes} scenes from seed {args.seed}, "
+          f"{'clean' if args.no_noise else 'noisy'} images; {platform.processor() or platform.machine()}, "
+          f"numpy {np.__version__})")
+    print()
+    print("## Depth pipeline (wrist RGBD 640x480: overview + close-ups, fused)")
+    for key, val in depth_stats.rows():
+        print(f"  {key:38s} {val}")
+    vt = np.array(view_times) * 1e3
+    print(f"  {'detection time per view (ms)':38s} median {np.median(vt):.1f}, 90% {np.percentile(vt, 90):.1f}, "
+          f"max {vt.max():.1f}  (paper: < 20)")
+    print(f"  {'fusion of all close-ups (ms)':38s} median {1e3 * statistics.median(fused_times):.1f}")
+    if rgb is not None:
+        print()
+        print("## RGB pipeline (ceiling 1600x1200 from 1.2 m)")
+        for key, val in rgb_stats.rows():
+            print(f"  {key:38s} {val}")
+        rt = np.array(rgb_times) * 1e3
+        print(f"  {'detection time per image (ms)':38s} median {np.median(rt):.1f}, max {rt.max():.1f}  "
+              f"(paper: < 200 with a GPU; < 1 mm, < 1.5 deg worst)")
+    if target_rows:
+        print()
+        print("## Target-shape detection (top view + 8 tilted views)")
+        print(f"  {'shape':10s} {'exact':>6s} {'cell acc':>9s} {'assumed':>8s} {'valid':>6s} {'time s':>7s}")
+        for name, exact, jac, unobs, valid, dt in target_rows:
+            print(f"  {name:10s} {str(exact):>6s} {jac:9.3f} {unobs:8d} {str(valid):>6s} {dt:7.2f}")
+        n_exact = sum(r[1] for r in target_rows)
+        print(f"  recovered exactly: {n_exact}/{len(target_rows)}  ('assumed' = cells no view saw, filled by assumption)")
+    return 0

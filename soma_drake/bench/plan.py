@@ -1,0 +1,124 @@
+"""`python -m soma_drake.bench plan`: the paper's Tables 1-2 for every library shape.
+
+For each shape, seeded random layouts, both grippers and both strategies, plans,
+checks every plan with the independent checker and prints per shape the mean of the
+Table 1-2 rows, the mean and worst planning time of each strategy, and how many
+layouts needed re-grasps. The first layout of each shape is also timed cold (before
+`planner.prepare` filled the layout-independent tables) and reported separately.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+
+from soma_drake.core.checker import check_plan
+from soma_drake.core.layout import random_layout
+from soma_drake.core.planner import plan_assembly, prepare
+from soma_drake.core.shapes import library_names, library_shape
+from soma_drake.core.solver import solve
+from soma_drake.errors import PlanningError
+
+HELP = "plan every library shape over seeded layouts; print the paper's Table 1-2 rows"
+
+#: The paper's total planning times (ms) with its first-feasible strategy (Tables 1-2).
+PAPER_TOTAL_MS = {"cube": 43.7, "pyramid": 19.6, "bridge": 57.12, "bathtub": 82.54,
+                  "apartment": 53.86, "stair": 465.72, "tower": 70.58}
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--shapes", nargs="*", default=None, help="library shapes (default: all)")
+    p.add_argument("--seeds", type=int, default=10, help="layouts per shape (default: 10)")
+    p.add_argument("--seed0", type=int, default=0, help="first seed (default: 0)")
+    p.add_argument("--grippers", nargs="*", default=["2dof", "1dof"])
+    p.add_argument("--upright", action="store_true",
+                   help="let random blocks stand upright (demo-like, forces pre-positioning)")
+    p.add_argument("--no-analyze", action="store_true", help="skip checking all solutions (faster)")
+
+
+def _fmt(v, nd=1):
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    return f"{v:.{nd}f}"
+
+
+def _mean(values):
+    vals = [v for v in values if v is not None]
+    return statistics.fmean(vals) if vals else None
+
+
+def run(args) -> int:
+    shapes = args.shapes or list(library_names())
+    seeds = range(args.seed0, args.seed0 + args.seeds)
+    failures = 0
+    print(f"layouts: {args.seeds} seeds from {args.seed0}, {'upright allowed' if args.upright else 'flat'}; "
+          f"times in ms; costs in the paper's sense (see CostWeights)")
+    for gname in args.grippers:
+        print(f"\n== gripper {gname} ==")
+        header = (f"{'shape':<10}{'sols':>6}{'solve':>8}{'chk-all':>9}{'direct':>8}{'1st-cost':>9}"
+                  f"{'best':>7}{'avg':>7}{'rg-ms':>8}{'first':>8}{'first-max':>10}{'best':>8}"
+                  f"{'best-max':>9}{'cold':>8}{'prep':>7}{'paper':>8}{'rg-lay':>8}")
+        print(header)
+        for name in shapes:
+            shape = library_shape(name)
+            t = time.perf_counter()
+            sols = solve(shape).solutions
+            solve_ms = (time.perf_counter() - t) * 1e3
+            # Cold: the first plan before any table for this shape exists.
+            t = time.perf_counter()
+            try:
+                plan_assembly(shape, random_layout(shape.pieces, args.seed0, upright=args.upright), gname)
+            except PlanningError:
+                pass
+            cold_ms = (time.perf_counter() - t) * 1e3
+            prep_ms = prepare(shape, gname, sols) * 1e3
+            rows = {"check_all_ms": [], "direct_solutions": [], "first_direct_cost": [],
+                    "best_direct_cost": [], "mean_direct_cost": [], "regrasp_ms": []}
+            first_ms, best_ms = [], []
+            regrasp_layouts = 0
+            for seed in seeds:
+                layout = random_layout(shape.pieces, seed, upright=args.upright)
+                plans = {}
+                for strategy in ("first", "best"):
+                    try:
+                        t = time.perf_counter()
+                        plan = plan_assembly(shape, layout, gname, strategy=strategy)  # solving included
+                        ms = (time.perf_counter() - t) * 1e3
+                    except PlanningError as e:
+                        print(f"  {name} seed {seed} {strategy}: {e}")
+                        failures += 1
+                        continue
+                    (first_ms if strategy == "first" else best_ms).append(ms)
+                    try:
+                        check_plan(plan)
+                    except PlanningError as e:
+                        print(f"  {name} seed {seed} {strategy}: CHECK FAILED: {e}")
+                        failures += 1
+                    plans[strategy] = plan
+                if "first" in plans:
+                    regrasp_layouts += plans["first"].regrasps > 0
+                    st = plans["first"].stats
+                    rows["first_direct_cost"].append(st.first_direct_cost)
+                    rows["regrasp_ms"].append(st.regrasp_ms)
+                if not args.no_analyze:
+                    a = plan_assembly(shape, layout, gname, strategy="first", solutions=sols, analyze=True).stats
+                    for k in ("check_all_ms", "direct_solutions", "best_direct_cost", "mean_direct_cost"):
+                        rows[k].append(getattr(a, k))
+            print(f"{name:<10}{len(sols):>6}{_fmt(solve_ms, 2):>8}{_fmt(_mean(rows['check_all_ms'])):>9}"
+                  f"{_fmt(_mean(rows['direct_solutions'])):>8}{_fmt(_mean(rows['first_direct_cost']), 0):>9}"
+                  f"{_fmt(_mean(rows['best_direct_cost']), 0):>7}{_fmt(_mean(rows['mean_direct_cost']), 0):>7}"
+                  f"{_fmt(_mean(rows['regrasp_ms'])):>8}{_fmt(_mean(first_ms)):>8}"
+                  f"{_fmt(max(first_ms) if first_ms else None):>10}{_fmt(_mean(best_ms)):>8}"
+                  f"{_fmt(max(best_ms) if best_ms else None):>9}{_fmt(cold_ms):>8}{_fmt(prep_ms, 0):>7}"
+                  f"{_fmt(PAPER_TOTAL_MS.get(name)):>8}{regrasp_layouts:>5}/{len(seeds)}")
+    print("\ncolumns: sols = distinct solutions; solve = time to find them; chk-all = checking every "
+          "solution for a plan without re-grasps; direct = such solutions (mean over layouts); "
+          "1st-cost/best/avg = cost of the first/best/mean such solution; rg-ms = re-grasp search "
+          "(layouts that needed it); first/best = total planning time per strategy, solving included "
+          "(mean, max), after `prepare`; cold = the first plan before `prepare`; prep = `prepare` time; paper = the paper's total planning time; "
+          "rg-lay = layouts whose 'first' plan has re-grasps")
+    if failures:
+        print(f"\n{failures} plans failed or did not pass the checker")
+        return 1
+    return 0

@@ -1,0 +1,538 @@
+"""Grasp planning for one block move (paper §5.3, Algorithm 3).
+
+A move takes a block from its pose on the table (pickup) to a target placement
+(release): into the shape being built, or onto a free spot of the table for a
+re-grasp. The constraints of the paper:
+
+  * pickup is vertical: the gripper body frame G has z_G along the table's +z;
+  * release is vertical or lateral: the pad frame P is pitched by 0 or ±90° about the
+    closing axis y. The 2-DOF gripper tilts its fingertips and keeps the body
+    vertical; the 1-DOF gripper turns its wrist, so the whole gripper is pitched;
+  * the fingers close along the block's x or y axis (X- and Y-axis grasps) on a
+    contiguous row of unit cubes, the pads on the cube centres;
+  * every rotation mapping the block's initial cell set onto the target cell set is
+    a candidate (`Piece.equivalent_labels`: symmetric pieces have several);
+  * the gripper's boxes (`GripperConfig.collision_boxes` at the approach opening),
+    swept from above, must miss the already placed blocks at release and the
+    neighbouring blocks at pickup, and never reach below the table.
+
+The 2-DOF gripper may also pre-tilt its pads at pickup (the fingers stay vertical, so
+the pickup is still vertical); pickup and release tilts of ±90° then turn the block
+by up to 180° in hand. That pre-tilt is the pickup pitch of the paper's cost:
+
+    cost = k_width * width + k_pickup_pitch * |pickup pitch|
+           + k_release_pitch * |release pitch| + k_yaw * |wrist yaw change|
+
+All orientation reasoning is done with the 24 integer rotations; metres appear only
+at the end (poses) and in the pickup check against neighbours, which lie at any yaw.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Sequence
+
+import numpy as np
+
+from soma_drake.core.grippers import GripperConfig
+from soma_drake.core.layout import BlockPose
+from soma_drake.core.pieces import Piece
+from soma_drake.core.poses import block_pose, make_transform, placement_pose
+from soma_drake.core.rotations import rotation
+from soma_drake.core.sequences import CellGrid
+
+#: Slack (metres) by which gripper boxes may touch a cube face without colliding.
+CONTACT_EPS = 1e-3
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """Weights of the grasp cost (paper §5.3, Algorithm 3 line 20).
+
+    Widths in metres, angles in radians. The defaults make one cell of grasp width
+    (25 mm) cost 25, a 90° lateral release or pad pre-tilt cost ~94, and a 90° wrist
+    turn ~47: wide grasps are less precise, tilted moves slower and riskier, wrist
+    turns cost time. `k_regrasp` is charged per extra table move (a re-grasp or a
+    pre-positioning), roughly the time of one more pick and place.
+    """
+
+    k_width: float = 1000.0
+    k_pickup_pitch: float = 60.0
+    k_release_pitch: float = 60.0
+    k_yaw: float = 30.0
+    k_regrasp: float = 400.0
+
+
+DEFAULT_WEIGHTS = CostWeights()
+
+
+@dataclass(frozen=True)
+class Target:
+    """Where a move releases a block: piece cells `offset + oriented_cells(label)` in a
+    frame F whose cell grid is `grid`, F at `X_TF` in the table frame (F's z = 0 is the
+    table top)."""
+
+    label: int
+    offset: tuple[int, int, int]
+    X_TF: np.ndarray = field(compare=False)
+    grid: CellGrid = field(compare=False)
+
+
+@dataclass(frozen=True, eq=False)
+class Grasp:
+    """One feasible pickup-release grasp of a block, with what may block it."""
+
+    piece: str
+    target_label: int  # label of the class giving the body frame at release
+    width: float  # metres between the pads (block width along the closing axis)
+    opening: float  # approach opening, metres
+    pickup_X_TG: np.ndarray
+    pickup_tilt: float
+    release_X_TG: np.ndarray
+    release_tilt: float
+    X_PB: np.ndarray  # block in the pad frame, fixed during the move
+    release_pitch: float  # pitch of the pad frame at release: 0 or ±pi/2
+    dyaw: float  # wrist yaw change between pickup and release
+    cost: float
+    release_block: int  # target-grid cells the gripper sweeps at release
+    pickup_block: int  # bit i set: table block i is hit at pickup or at release
+
+    def free(self, occupied: int, on_table: int) -> bool:
+        """True when neither the placed cells nor the blocks still on the table block it."""
+        return not (self.release_block & occupied) and not (self.pickup_block & on_table)
+
+
+# --- integer rotations -------------------------------------------------------------
+
+_RZ = tuple(np.array(m, dtype=np.int64) for m in (
+    [[1, 0, 0], [0, 1, 0], [0, 0, 1]], [[0, -1, 0], [1, 0, 0], [0, 0, 1]],
+    [[-1, 0, 0], [0, -1, 0], [0, 0, 1]], [[0, 1, 0], [-1, 0, 0], [0, 0, 1]]))
+_RY = {0: np.eye(3, dtype=np.int64),
+       1: np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]], dtype=np.int64),
+       -1: np.array([[0, 0, -1], [0, 1, 0], [1, 0, 0]], dtype=np.int64)}
+_HALF = np.full(3, 0.5)
+
+
+def _quarter_of_y(v: np.ndarray) -> int:
+    """k with Rz(k * 90°) e_y = v (v a horizontal unit axis)."""
+    for k, R in enumerate(_RZ):
+        if np.array_equal(R[:, 1], v):
+            return k
+    raise AssertionError(f"{v} is not a horizontal axis")
+
+
+def _tilt_of(R: np.ndarray) -> int | None:
+    """t with R = Ry(t * 90°), t in {0, 1, -1}; None if R is not such a rotation."""
+    for t, Ry in _RY.items():
+        if np.array_equal(R, Ry):
+            return t
+    return None
+
+
+def _yaw_of(R: np.ndarray) -> float:
+    """Yaw of a gripper frame: the heading of its closing axis y (always horizontal)."""
+    return math.atan2(R[1, 1], R[0, 1]) - math.pi / 2
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+# --- voxelised gripper -------------------------------------------------------------
+
+
+@lru_cache(maxsize=200000)
+def _gripper_cells(gripper: GripperConfig, R_key: bytes, p_units: tuple, opening: float, unit: float):
+    """Integer cell boxes [lo, hi) (in a frame F) of the gripper at R_FG, p_FG (units).
+
+    Returns (below_table, boxes): below_table is True when a box reaches below z = 0.
+    """
+    R = np.frombuffer(R_key, dtype=np.int64).reshape(3, 3)
+    p = np.array(p_units)
+    eps = CONTACT_EPS / unit
+    boxes = []
+    below = False
+    for lo, hi in gripper.collision_boxes(opening):
+        corners = np.array([[a, b, c] for a in (lo[0], hi[0]) for b in (lo[1], hi[1]) for c in (lo[2], hi[2])]) / unit
+        pts = corners @ R.T + p
+        blo, bhi = pts.min(axis=0), pts.max(axis=0)
+        if blo[2] < -eps:
+            below = True
+        c_lo = np.floor(blo + eps).astype(int)
+        c_hi = np.ceil(bhi - eps).astype(int)  # exclusive
+        boxes.append((tuple(c_lo.tolist()), tuple(c_hi.tolist())))
+    return below, tuple(boxes)
+
+
+def _box_hits(boxes, cells: set) -> bool:
+    for lo, hi in boxes:
+        for c in cells:
+            if lo[0] <= c[0] < hi[0] and lo[1] <= c[1] < hi[1] and lo[2] <= c[2] < hi[2]:
+                return True
+    return False
+
+
+@lru_cache(maxsize=200000)
+def _swept_mask(ex: int, ey: int, ez: int, boxes) -> int:
+    """Grid cells in the boxes or anywhere above them (the gripper comes from above)."""
+    m = 0
+    for lo, hi in boxes:
+        x0, y0, z0 = max(lo[0], 0), max(lo[1], 0), max(lo[2], 0)
+        x1, y1 = min(hi[0], ex), min(hi[1], ey)
+        if x0 >= x1 or y0 >= y1 or z0 >= ez:
+            continue
+        for z in range(z0, ez):
+            for y in range(y0, y1):
+                row = ((1 << (x1 - x0)) - 1) << (x0 + ex * (y + ey * z))
+                m |= row
+    return m
+
+
+# --- the planner of one move --------------------------------------------------------
+
+
+class Neighbours:
+    """Blocks on the table that a pickup might hit: column squares and their tops."""
+
+    def __init__(self, items: Sequence[tuple[int, Piece, BlockPose]], unit: float):
+        self.unit = unit
+        squares, tops, bits, centres = [], [], [], []
+        half = unit / 2
+        for bit, piece, pose in items:
+            X = pose.X_TB(piece, unit)
+            c = (piece.cells_array + 0.5) * unit @ X[:3, :3].T + X[:3, 3]
+            cols: dict[tuple, float] = {}
+            for q in c:
+                key = (round(q[0], 6), round(q[1], 6))
+                cols[key] = max(cols.get(key, 0.0), q[2] + half)
+            c_, s_ = math.cos(pose.yaw), math.sin(pose.yaw)
+            local = np.array([[-half, -half], [half, -half], [half, half], [-half, half]]) @ np.array([[c_, -s_], [s_, c_]]).T
+            for (x, y), top in cols.items():
+                squares.append(local + np.array([x, y]))
+                tops.append(top)
+                bits.append(bit)
+        self.squares = np.array(squares).reshape(-1, 4, 2)
+        self.tops = np.array(tops)
+        self.bits = np.array(bits, dtype=np.int64)
+        self.centres = self.squares.mean(axis=1) if len(squares) else np.zeros((0, 2))
+        self.cache: dict = {}  # (pickup yaw quarter, p_OG, opening) -> mask, per source block
+
+    def hits(self, X_TF: np.ndarray, boxes_F) -> int:
+        """Bitmask of the neighbours that gripper boxes (lo, hi) given in a frame F with
+        vertical z (X_TF a yaw and a translation), swept down from above, hit."""
+        if not len(self.tops):
+            return 0
+        mask = 0
+        R2 = X_TF[:2, :2]
+        for lo, hi in boxes_F:
+            # Cheap bound first: squares farther than the box's circumradius plus theirs.
+            c = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2]) @ R2.T + X_TF[:2, 3]
+            r = math.hypot(hi[0] - lo[0], hi[1] - lo[1]) / 2 + self.unit * 0.7072
+            d2 = ((self.centres - c) ** 2).sum(axis=1)
+            sel = (d2 < r * r) & (self.tops > X_TF[2, 3] + lo[2] + CONTACT_EPS)
+            if not sel.any():
+                continue
+            rect = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+            rect = _shrink(rect, CONTACT_EPS) @ R2.T + X_TF[:2, 3]
+            hit = _sat_overlap(rect, self.squares[sel])
+            for b in self.bits[sel][hit]:
+                mask |= 1 << int(b)
+        return mask
+
+
+@lru_cache(maxsize=200000)
+def _boxes_in_frame(gripper: GripperConfig, R_key: bytes, p_units: tuple, opening: float, unit: float):
+    """The gripper's boxes (lo, hi), metres, in a frame F where G is at R_FG, p_FG (units)."""
+    R = np.frombuffer(R_key, dtype=np.int64).reshape(3, 3)
+    p = np.array(p_units) * unit
+    out = []
+    for lo, hi in gripper.collision_boxes(opening):
+        corners = np.array([[a, b, c] for a in (lo[0], hi[0]) for b in (lo[1], hi[1]) for c in (lo[2], hi[2])])
+        pts = corners @ R.T + p
+        out.append((tuple(pts.min(axis=0).tolist()), tuple(pts.max(axis=0).tolist())))
+    return tuple(out)
+
+
+def _shrink(rect: np.ndarray, d: float) -> np.ndarray:
+    c = rect.mean(axis=0)
+    v = rect - c
+    return c + v - np.sign(v) * d
+
+
+def _sat_overlap(rect: np.ndarray, squares: np.ndarray) -> np.ndarray:
+    """For each (4, 2) convex quad in `squares`, True when it overlaps `rect`."""
+    out = np.ones(len(squares), dtype=bool)
+    axes = [rect[1] - rect[0], rect[3] - rect[0]]
+    sq_axes = [squares[:, 1] - squares[:, 0], squares[:, 3] - squares[:, 0]]
+    for a in axes:
+        pr = rect @ a
+        ps = squares @ a
+        out &= ~((ps.max(axis=1) < pr.min()) | (ps.min(axis=1) > pr.max()))
+    for a in sq_axes:
+        pr = np.einsum("kd,nd->nk", rect, a)
+        ps = np.einsum("nkd,nd->nk", squares, a)
+        out &= ~((ps.max(axis=1) < pr.min(axis=1)) | (ps.min(axis=1) > pr.max(axis=1)))
+    return out
+
+
+_SHARED_CACHES: dict = {}
+
+
+class MovePlanner:
+    """Finds every feasible grasp for moving one block to one target (Algorithm 3)."""
+
+    def __init__(self, gripper: GripperConfig, weights: CostWeights = DEFAULT_WEIGHTS,
+                 unit: float = 0.025):
+        self.gripper = gripper
+        self.weights = weights
+        self.unit = unit
+        self._tilts = (0, 1, -1) if (gripper.can_tilt and gripper.tilt_limit >= math.pi / 2 - 1e-9) else (0,)
+        self._release_pitches = (0, 1, -1)  # both grippers can release laterally
+        self._yaws = (0, 1) if gripper.symmetric else (0, 1, 2, 3)
+        # Integer tables depend on the gripper only, not on the layout: shared by all
+        # planners of the same gripper (the paper's pre-calculated transform lists).
+        caches = _SHARED_CACHES.setdefault((gripper, unit), ({}, {}, {}, {}))
+        self._int_cache, self._combo_cache, self._rel_cache, self._pick_cache = caches
+
+    def grasps(self, piece: Piece, source: BlockPose, target: Target,
+               neighbours: Neighbours | None = None) -> list["Candidate"]:
+        """All feasible grasps moving `piece` from `source` to `target`, cheapest first.
+
+        Candidates carry cost and blocking masks; `Candidate.grasp()` builds the poses.
+        """
+        w = self.weights
+        tyaw = _yaw_of(target.X_TF[:3, :3])
+        half_pi = math.pi / 2
+        k_fixed = w.k_width, w.k_pickup_pitch * half_pi, w.k_release_pitch * half_pi, w.k_yaw
+        base = tyaw - source.yaw
+        out: list[Candidate] = []
+        for item in self._integer_candidates(piece, source.label, target.label, tuple(target.offset), target.grid):
+            dyaw = _wrap(base + (item[1] - item[3]) * half_pi)
+            cost = (k_fixed[0] * item[9] + k_fixed[1] * abs(item[4]) + k_fixed[2] * abs(item[2])
+                    + k_fixed[3] * abs(dyaw))
+            out.append(Candidate(self, piece, source, target, item, dyaw, cost, item[11], neighbours))
+        out.sort(key=lambda c: c.cost)
+        return out
+
+    def table_hits(self, c: "Candidate") -> int:
+        """Bitmask of the table blocks (of `c.neighbours`) the gripper hits at pickup, or
+        with a lateral wrist at release; cached per block and grasp geometry."""
+        nb = c.neighbours
+        if nb is None or not len(nb.tops):
+            return 0
+        g, unit = self.gripper, self.unit
+        l1, k, rp, kp, tp, tilt_rel, p_FP, p_FG, p_OG, width, opening, _ = c.item
+        key = (c.source, kp, p_OG, opening)
+        pb = nb.cache.get(key)
+        if pb is None:
+            pb = nb.hits(_X_TO0(c.piece, c.source, unit), _boxes_in_frame(g, _RZ[kp].tobytes(), p_OG, opening, unit))
+            nb.cache[key] = pb
+        R_FG = _RZ[k] if g.can_tilt else _RZ[k] @ _RY[rp]
+        key = (c.target.X_TF.tobytes(), R_FG.tobytes(), p_FG, opening)
+        rb = nb.cache.get(key)
+        if rb is None:
+            rb = nb.hits(c.target.X_TF, _boxes_in_frame(g, R_FG.tobytes(), p_FG, opening, unit))
+            nb.cache[key] = rb
+        return pb | rb
+
+    def _integer_candidates(self, piece: Piece, l0: int, label: int, offset: tuple, grid: CellGrid):
+        key = (piece.name, piece.cells, l0, label, offset, grid.ex, grid.ey, grid.ez)
+        r = self._int_cache.get(key)
+        if r is None:
+            r = self._compute_integer_candidates(piece, l0, label, offset, grid)
+            self._int_cache[key] = r
+        return r
+
+    def _compute_integer_candidates(self, piece: Piece, l0: int, label: int, offset: tuple, grid: CellGrid):
+        out = []
+        off = np.array(offset, dtype=float)
+        for l1 in piece.equivalent_labels(label):
+            for k, rp, kp, tp, tilt_rel in self._combos(l0, l1):
+                for p_FP, p_FG, boxes, zmin, width, opening, q in self._release_rel(piece, l1, k, rp):
+                    if zmin + offset[2] < -CONTACT_EPS / self.unit:
+                        continue  # the gripper would reach below the table
+                    p_OG = self._pickup_rel(piece, l0, kp, q, opening)
+                    if p_OG is None:
+                        continue
+                    shifted = tuple((tuple(a + o for a, o in zip(lo, offset)), tuple(a + o for a, o in zip(hi, offset)))
+                                    for lo, hi in boxes)
+                    release_block = _swept_mask(grid.ex, grid.ey, grid.ez, shifted)
+                    out.append((l1, k, rp, kp, tp, tilt_rel, tuple((np.array(p_FP) + off).tolist()),
+                                tuple((np.array(p_FG) + off).tolist()), p_OG, width, opening, release_block))
+        return tuple(out)
+
+    def _combos(self, l0: int, l1: int) -> list:
+        """(release yaw k, release pitch rp, pickup yaw kp, pickup tilt tp, release tilt)
+        for which a vertical pickup of orientation l0 releases in orientation l1."""
+        key = (l0, l1)
+        r = self._combo_cache.get(key)
+        if r is None:
+            r = []
+            Q = rotation(l0) @ rotation(l1).T
+            for k in self._yaws:
+                for rp in self._release_pitches:
+                    R_OP = Q @ _RZ[k] @ _RY[rp]
+                    y_O = R_OP[:, 1]
+                    if y_O[2] != 0:
+                        continue
+                    kp = _quarter_of_y(y_O)
+                    tp = _tilt_of(_RZ[kp].T @ R_OP)
+                    if tp is None or tp not in self._tilts:
+                        continue
+                    if self.gripper.can_tilt:
+                        if rp not in self._tilts:
+                            continue
+                        r.append((k, rp, kp, tp, rp))
+                    else:
+                        r.append((k, rp, kp, tp, 0))
+            self._combo_cache[key] = r
+        return r
+
+    def _release_rel(self, piece: Piece, l1: int, k: int, rp: int) -> list:
+        """Grasp rows of orientation l1 released with yaw k and pitch rp, in the frame of
+        its oriented cells: pad and gripper positions, gripper cell boxes, their lowest
+        z, width, opening and the pad centre in body cell coordinates."""
+        key = (piece.name, piece.cells, l1, k, rp)
+        r = self._rel_cache.get(key)
+        if r is None:
+            g, unit = self.gripper, self.unit
+            cells = piece.oriented_cells(l1)
+            own = set(map(tuple, cells.tolist()))
+            R1 = rotation(l1)
+            t1 = -(piece.cells_array @ R1.T).min(axis=0)
+            Rz = _RZ[k]
+            R_FG = Rz if g.can_tilt else Rz @ _RY[rp]
+            fo = np.array([g.finger_offset / unit, 0.0, 0.0])
+            axis = 0 if Rz[0, 1] != 0 else 1
+            r = []
+            for p_FP, n in _runs(cells, axis):
+                width = n * unit
+                if not g.can_grasp(width):
+                    continue
+                opening = round(g.opening_for(width), 9)
+                p_FG = tuple(np.round(p_FP - R_FG @ fo, 6).tolist())
+                _, boxes = _gripper_cells(g, R_FG.tobytes(), p_FG, opening, unit)
+                if _box_hits(boxes, own):
+                    continue
+                zmin = _gripper_zmin(g, R_FG.tobytes(), p_FG, opening, unit)
+                q = tuple((R1.T @ (p_FP - t1 - _HALF) + _HALF).tolist())
+                r.append((tuple(p_FP.tolist()), p_FG, boxes, zmin, width, opening, q))
+            self._rel_cache[key] = r
+        return r
+
+    def _pickup_rel(self, piece: Piece, l0: int, kp: int, q: tuple, opening: float):
+        """Gripper position p_OG (cell units, O0 frame) for a vertical pickup of body point
+        q, or None when the gripper would hit the block itself or the table."""
+        key = (piece.name, piece.cells, l0, kp, q, opening)
+        if key in self._pick_cache:
+            return self._pick_cache[key]
+        g, unit = self.gripper, self.unit
+        R0 = rotation(l0)
+        body = piece.cells_array
+        t0 = -(body @ R0.T).min(axis=0)
+        own0 = set(map(tuple, (body @ R0.T + t0).tolist()))
+        p_OP = R0 @ np.array(q) + t0 + _HALF - R0 @ _HALF
+        R_OG = _RZ[kp]
+        fo = np.array([g.finger_offset / unit, 0.0, 0.0])
+        p_OG = tuple(np.round(p_OP - R_OG @ fo, 6).tolist())
+        below0, boxes0 = _gripper_cells(g, R_OG.tobytes(), p_OG, opening, unit)
+        r = None if (below0 or _box_hits(boxes0, own0)) else p_OG
+        self._pick_cache[key] = r
+        return r
+
+
+@lru_cache(maxsize=200000)
+def _gripper_zmin(gripper: GripperConfig, R_key: bytes, p_units: tuple, opening: float, unit: float) -> float:
+    """Lowest z (cell units) of the gripper's boxes at R_FG, p_FG."""
+    R = np.frombuffer(R_key, dtype=np.int64).reshape(3, 3)
+    zs = []
+    for lo, hi in gripper.collision_boxes(opening):
+        for c in ([lo[0], lo[1], lo[2]], [hi[0], hi[1], hi[2]], [lo[0], hi[1], lo[2]], [hi[0], lo[1], hi[2]],
+                  [lo[0], lo[1], hi[2]], [hi[0], hi[1], lo[2]], [lo[0], hi[1], hi[2]], [hi[0], lo[1], lo[2]]):
+            zs.append((R @ np.array(c) / unit)[2] + p_units[2])
+    return float(min(zs))
+
+
+@lru_cache(maxsize=4096)
+def _X_TO0(piece: Piece, source: BlockPose, unit: float) -> np.ndarray:
+    """Pose in T of the oriented-cells frame O0 of a block at `source`."""
+    R0 = rotation(source.label)
+    t0 = -(piece.cells_array @ R0.T).min(axis=0)
+    X_TB0 = block_pose(piece, source.label, source.x, source.y, source.yaw, unit)
+    X_BO0 = make_transform(R0.T.astype(float), unit * (_HALF - R0.T @ (t0 + _HALF)))
+    return X_TB0 @ X_BO0
+
+
+class Candidate:
+    """A feasible grasp before its poses are built: cost, the target cells its gripper
+    sweeps at release, and (computed on first use) the table blocks it would hit."""
+
+    __slots__ = ("planner", "piece", "source", "target", "item", "dyaw", "cost",
+                 "release_block", "neighbours", "_pickup_block")
+
+    def __init__(self, planner, piece, source, target, item, dyaw, cost, release_block, neighbours):
+        self.planner = planner
+        self.piece = piece
+        self.source = source
+        self.target = target
+        self.item = item
+        self.dyaw = dyaw
+        self.cost = cost
+        self.release_block = release_block
+        self.neighbours = neighbours
+        self._pickup_block = None
+
+    @property
+    def pickup_block(self) -> int:
+        """Bit i set: table block i is hit at pickup or (lateral wrist) at release."""
+        if self._pickup_block is None:
+            self._pickup_block = self.planner.table_hits(self)
+        return self._pickup_block
+
+    def free(self, occupied: int, on_table: int) -> bool:
+        """True when neither the placed cells nor the blocks still on the table block it."""
+        if self.release_block & occupied:
+            return False
+        return not on_table or not (self.pickup_block & on_table)
+
+    def grasp(self) -> Grasp:
+        """The full grasp with its pickup and release poses."""
+        l1, k, rp, kp, tp, tilt_rel, p_FP, p_FG, p_OG, width, opening, release_block = self.item
+        unit = self.planner.unit
+        g = self.planner.gripper
+        R_FP = _RZ[k] @ _RY[rp]
+        R_FG = _RZ[k] if g.can_tilt else R_FP
+        X_FG = make_transform(R_FG.astype(float), np.array(p_FG) * unit)
+        X_OG = make_transform(_RZ[kp].astype(float), np.array(p_OG) * unit)
+        X_FP = make_transform(R_FP.astype(float), np.array(p_FP) * unit)
+        X_FB1 = placement_pose(self.piece, l1, self.target.offset, unit)
+        return Grasp(self.piece.name, l1, width, opening,
+                     _X_TO0(self.piece, self.source, unit) @ X_OG, tp * math.pi / 2,
+                     self.target.X_TF @ X_FG, tilt_rel * math.pi / 2,
+                     np.linalg.inv(X_FP) @ X_FB1, rp * math.pi / 2, self.dyaw, self.cost,
+                     self.release_block, self.pickup_block)
+
+
+def _runs(cells: np.ndarray, axis: int) -> list[tuple[np.ndarray, int]]:
+    """Contiguous rows of cells along `axis`: (pad-centre point in cell units, length).
+
+    A row whose cells along the line have a gap is not graspable there (the fingers
+    would squeeze across empty space).
+    """
+    lines: dict[tuple, list[int]] = {}
+    other = [a for a in range(3) if a != axis]
+    for c in cells.tolist():
+        lines.setdefault((c[other[0]], c[other[1]]), []).append(c[axis])
+    out = []
+    for (u, v), vals in sorted(lines.items()):
+        lo, hi = min(vals), max(vals)
+        if hi - lo + 1 != len(vals):
+            continue
+        p = np.zeros(3)
+        p[axis] = (lo + hi + 1) / 2
+        p[other[0]] = u + 0.5
+        p[other[1]] = v + 0.5
+        out.append((p, len(vals)))
+    return out

@@ -1,0 +1,564 @@
+"""The multi-stage assembly planner: solutions -> sequence -> grasps -> re-grasps (paper §5).
+
+`plan_assembly(shape, layout, gripper)` returns an `AssemblyPlan`: the chosen
+solution, its assembly order and the `Move`s that realise it, each with the pickup
+and release poses X_TG of the gripper frame G in the table frame, finger tilts,
+opening and cost, plus the figures of the paper's Tables 1-2 (`PlanStats`).
+
+How it searches. A move's cost depends only on which pieces are already placed
+(they may block the fingers at release) and which are still on the table (they may
+block them at pickup), so for one solution the cheapest assembly order is a shortest
+path over the 2^n builds, not an enumeration of the n! orders. We run A* over the
+builds the sequence stage allows (`AssemblyGraph.next_pieces`: lowerable and
+statically stable) with an admissible heuristic, the sum over the pieces still to
+place of their cheapest grasp ignoring what may block it.
+
+Strategies:
+  * "first" (the paper's fast strategy): the solutions in solver order, moves without
+    re-grasps only; the first solution with such a plan wins, with its cheapest order.
+    If no solution has one, the cheapest plan with re-grasps over all solutions.
+  * "best": the lowest total cost over all solutions and orders, re-grasps allowed
+    (each charged `CostWeights.k_regrasp`), by branch and bound: solutions in order of
+    their lower bound, each searched only below the best cost found so far; the search
+    stops when the next lower bound cannot beat it.
+
+`analyze=True` also checks every solution for a plan without re-grasps, which fills
+the rows of Tables 1-2 that need all solutions (count, first/best/average cost).
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from soma_drake.core.grasps import DEFAULT_WEIGHTS, Candidate, CostWeights, MovePlanner, Neighbours, Target
+from soma_drake.core.grippers import GripperConfig, gripper_config
+from soma_drake.core.layout import (DEFAULT_REACH, BlockPose, Layout, ReachArea, is_upright,
+                                    validate_layout)
+from soma_drake.core.poses import placement_pose
+from soma_drake.core.regrasp import Regrasp, find_spots, plan_preposition, plan_regrasp
+from soma_drake.core.sequences import AssemblyGraph, CellGrid
+from soma_drake.core.shapes import Shape
+from soma_drake.core.solver import Placement, solve
+from soma_drake.errors import PlanningError
+
+log = logging.getLogger(__name__)
+
+STRATEGIES = ("first", "best")
+MOVE_KINDS = ("preposition", "regrasp", "place")
+
+
+@dataclass(frozen=True, eq=False)
+class Move:
+    """One pick and place of one block.
+
+    The block is held rigidly in the pad frame P = G * Trans(finger_offset, 0, 0) *
+    Ry(tilt): X_TB = X_TG * Trans(finger_offset, 0, 0) * Ry(tilt) * X_PB at pickup and
+    at release. `kind`: "place" into the target, "regrasp" onto the re-grasp spot (the
+    next move takes it from there), "preposition" onto a spot of its own.
+    """
+
+    piece: str
+    kind: str
+    pickup_X_TG: np.ndarray
+    pickup_tilt: float
+    release_X_TG: np.ndarray
+    release_tilt: float
+    width: float
+    opening: float
+    cost: float
+    X_PB: np.ndarray
+    pickup_pose: BlockPose  # the block on the table before the move
+    release_label: int  # orientation label of the block's body frame after release
+    release_X_TB: np.ndarray  # the block's pose after release
+    cells: tuple = ()  # target shape cells it fills ("place" only)
+    release_pose: BlockPose | None = None  # its table pose after a "regrasp"/"preposition"
+
+    @property
+    def lateral(self) -> bool:
+        """True when the release is lateral (the block turned ±90° about the finger axis)."""
+        R_TP = self.release_X_TG[:3, :3] @ _ry(self.release_tilt)
+        return abs(R_TP[2, 2]) < 0.5
+
+    def describe(self) -> str:
+        p = self.pickup_X_TG[:3, 3]
+        r = self.release_X_TG[:3, 3]
+        tilt = f" tilt {math.degrees(self.pickup_tilt):+.0f}->{math.degrees(self.release_tilt):+.0f} deg" \
+            if (self.pickup_tilt or self.release_tilt) else ""
+        how = "lateral" if self.lateral else "vertical"
+        return (f"{self.kind:<11} {self.piece}: pick ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) -> "
+                f"release ({r[0]:.3f}, {r[1]:.3f}, {r[2]:.3f}) {how}, width {self.width * 1e3:.0f} mm"
+                f"{tilt}, cost {self.cost:.0f}")
+
+    def to_json(self) -> dict:
+        d = {
+            "piece": self.piece, "kind": self.kind,
+            "pickup_X_TG": self.pickup_X_TG.tolist(), "pickup_tilt": self.pickup_tilt,
+            "release_X_TG": self.release_X_TG.tolist(), "release_tilt": self.release_tilt,
+            "width": self.width, "opening": self.opening, "cost": self.cost,
+            "X_PB": self.X_PB.tolist(), "pickup_pose": self.pickup_pose.to_json(),
+            "release_label": self.release_label, "release_X_TB": self.release_X_TB.tolist(),
+            "cells": [list(c) for c in self.cells],
+        }
+        if self.release_pose is not None:
+            d["release_pose"] = self.release_pose.to_json()
+        return d
+
+    @staticmethod
+    def from_json(d) -> "Move":
+        try:
+            return Move(
+                d["piece"], d["kind"], _matrix(d["pickup_X_TG"]), float(d["pickup_tilt"]),
+                _matrix(d["release_X_TG"]), float(d["release_tilt"]), float(d["width"]),
+                float(d["opening"]), float(d["cost"]), _matrix(d["X_PB"]),
+                BlockPose.from_json(d["pickup_pose"]), int(d["release_label"]), _matrix(d["release_X_TB"]),
+                tuple(tuple(int(v) for v in c) for c in d.get("cells", [])),
+                BlockPose.from_json(d["release_pose"]) if d.get("release_pose") else None)
+        except (KeyError, TypeError, ValueError) as e:
+            raise PlanningError(f"plan JSON: malformed move ({e})") from None
+
+
+def _matrix(v) -> np.ndarray:
+    a = np.array(v, dtype=float)
+    if a.shape != (4, 4):
+        raise ValueError("a pose must be a 4x4 matrix")
+    return a
+
+
+def _ry(t: float) -> np.ndarray:
+    c, s = math.cos(t), math.sin(t)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+@dataclass(frozen=True)
+class PlanStats:
+    """The paper's Table 1-2 rows for one planning run (times in milliseconds).
+
+    Fields that need every solution checked are None unless `analyze` was set.
+    """
+
+    strategy: str
+    solutions: int
+    solve_ms: float
+    check_all_ms: float | None = None
+    direct_solutions: int | None = None  # solutions with a plan without re-grasps
+    first_direct_cost: float | None = None
+    first_direct_ms: float | None = None
+    best_direct_cost: float | None = None
+    mean_direct_cost: float | None = None
+    regrasp_ms: float | None = None  # time of the search with re-grasps, if one ran
+    total_ms: float = 0.0
+    solutions_searched: int = 0
+    regrasps: int = 0
+    prepositions: int = 0
+
+
+@dataclass(frozen=True, eq=False)
+class AssemblyPlan:
+    """The plan: solution, order, moves and their total cost, with statistics."""
+
+    shape: Shape
+    gripper: str
+    strategy: str
+    layout: Layout
+    placements: tuple[Placement, ...]
+    sequence: tuple[str, ...]
+    moves: tuple[Move, ...]
+    cost: float
+    stats: PlanStats
+
+    @property
+    def regrasps(self) -> int:
+        return sum(m.kind == "regrasp" for m in self.moves)
+
+    def describe(self) -> str:
+        return "\n".join(f"{i + 1:2d}. {m.describe()}" for i, m in enumerate(self.moves))
+
+    def to_json(self) -> dict:
+        return {
+            "shape": self.shape.to_json(),
+            "gripper": self.gripper,
+            "strategy": self.strategy,
+            "layout": self.layout.to_json(),
+            "placements": [p.to_json() for p in self.placements],
+            "sequence": list(self.sequence),
+            "moves": [m.to_json() for m in self.moves],
+            "cost": self.cost,
+            "stats": asdict(self.stats),
+        }
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_json()) + "\n")
+
+    @staticmethod
+    def from_json(data) -> "AssemblyPlan":
+        """Reads back what `to_json` wrote (a dict, or a JSON string)."""
+        if isinstance(data, str):
+            try:
+                data = json.loads(data)
+            except json.JSONDecodeError as e:
+                raise PlanningError(f"plan JSON: not valid JSON ({e.msg})") from None
+        try:
+            shape = Shape.from_json(data["shape"])
+            placements = tuple(
+                Placement(p["piece"], int(p["orientation"]), tuple(p["offset"]),
+                          tuple(tuple(c) for c in p["cells"])) for p in data["placements"])
+            stats = PlanStats(**data["stats"])
+            return AssemblyPlan(shape, str(data["gripper"]), str(data["strategy"]),
+                                Layout.from_json(data["layout"]), placements, tuple(data["sequence"]),
+                                tuple(Move.from_json(m) for m in data["moves"]), float(data["cost"]), stats)
+        except (KeyError, TypeError) as e:
+            raise PlanningError(f"plan JSON: missing or malformed field ({e})") from None
+
+    @staticmethod
+    def load(path: str | Path) -> "AssemblyPlan":
+        try:
+            return AssemblyPlan.from_json(Path(path).read_text())
+        except OSError as e:
+            raise PlanningError(f"{path}: cannot read plan ({e})") from None
+
+
+# --- search -------------------------------------------------------------------------
+
+
+class _Context:
+    """Per-plan caches: grasp candidates per placement, re-grasp options, stability."""
+
+    def __init__(self, shape: Shape, layout: Layout, planner: MovePlanner, spot,
+                 weights: CostWeights):
+        self.shape = shape
+        self.layout = layout
+        self.planner = planner
+        self.spot = spot
+        self.weights = weights
+        self.pieces = shape.pieces
+        self.grid = CellGrid(shape.extent)
+        self.X_TS = layout.X_TS(shape.extent)
+        self.index = {n: i for i, n in enumerate(self.pieces.names)}
+        # One set of table blocks for every move: a move's own block is masked out of
+        # `on_table` when its candidates are tested.
+        table = Neighbours([(self.index[b.piece], self.pieces[b.piece], b) for b in layout.blocks], layout.unit)
+        self.neighbours = [table] * len(self.pieces)
+        self._direct: dict = {}
+        self._regrasp: dict = {}
+        self._first_moves: dict = {}
+        self.stability = None  # the process-wide stability cache
+        self.min_move = weights.k_width * layout.unit  # no move costs less
+        self.regrasp_seconds = 0.0
+
+    def target(self, p: Placement) -> Target:
+        return Target(p.label, tuple(p.offset), self.X_TS, self.grid)
+
+    def direct(self, p: Placement) -> list[Candidate]:
+        key = (p.piece, p.label, p.offset)
+        r = self._direct.get(key)
+        if r is None:
+            i = self.index[p.piece]
+            r = self.planner.grasps(self.pieces[p.piece], self.layout.block(p.piece), self.target(p),
+                                    self.neighbours[i])
+            self._direct[key] = r
+        return r
+
+    def regrasp(self, p: Placement) -> Regrasp | None:
+        key = (p.piece, p.label, p.offset)
+        if key not in self._regrasp:
+            t = time.perf_counter()
+            i = self.index[p.piece]
+            if callable(self.spot):  # found on first use: most plans need no spot
+                self.spot = self.spot()
+            self._regrasp[key] = None if self.spot is None else plan_regrasp(
+                self.planner, self.pieces[p.piece], self.layout.block(p.piece), self.target(p),
+                self.spot, self.neighbours[i], self._first_moves)
+            self.regrasp_seconds += time.perf_counter() - t
+        return self._regrasp[key]
+
+    def lower_bound(self, p: Placement, allow_regrasp: bool) -> float:
+        d = self.direct(p)
+        lb = d[0].cost if d else math.inf
+        if allow_regrasp:
+            lb = min(lb, self.weights.k_regrasp + 2 * self.min_move)
+        return lb
+
+
+@dataclass
+class _Found:
+    cost: float
+    placements: tuple[Placement, ...]
+    steps: list  # (piece index, ("direct", cand) | ("regrasp", (c1, c2)))
+
+
+def _search_solution(ctx: _Context, placements: Sequence[Placement], allow_regrasp: bool,
+                     bound: float = math.inf) -> _Found | None:
+    """Cheapest assembly order of one solution (A* over builds), cost below `bound`."""
+    n = len(placements)
+    lbs = [ctx.lower_bound(p, allow_regrasp) for p in placements]
+    if any(math.isinf(v) for v in lbs) or sum(lbs) >= bound:
+        return None
+    graph = AssemblyGraph(ctx.shape, placements, ctx.stability)
+    full = graph.full
+    k_regrasp = ctx.weights.k_regrasp
+
+    def h(build: int) -> float:
+        return sum(lbs[i] for i in range(n) if not build >> i & 1)
+
+    # Placed blocks only accumulate, so a piece all of whose release sweeps are hit by
+    # the cells placed so far can never go in directly: without re-grasps such a build
+    # is a dead end (this proves most infeasible solutions infeasible in a few steps).
+    release_masks = None if allow_regrasp else [
+        tuple({c.release_block for c in ctx.direct(p)}) for p in placements]
+
+    def dead(build: int) -> bool:
+        occ_b = graph.occupied(build)
+        return any(not build >> j & 1 and all(m & occ_b for m in release_masks[j]) for j in range(n))
+
+    g_best = {0: 0.0}
+    parent: dict[int, tuple] = {}
+    heap = [(h(0), 0.0, 0)]
+    while heap:
+        f, g, build = heapq.heappop(heap)
+        if g > g_best.get(build, math.inf):
+            continue
+        if f >= bound:
+            return None
+        if build == full:
+            steps = []
+            b = build
+            while b:
+                prev, i, choice = parent[b]
+                steps.append((i, choice))
+                b = prev
+            steps.reverse()
+            return _Found(g, tuple(placements), steps)
+        occ = graph.occupied(build)
+        for i in graph.next_pieces(build):
+            on_table = full & ~build & ~(1 << i)
+            choice = None
+            cost = math.inf
+            for c in ctx.direct(placements[i]):
+                if c.free(occ, on_table):
+                    choice, cost = ("direct", c), c.cost
+                    break
+            if choice is None and allow_regrasp and (
+                    g + k_regrasp + 2 * ctx.min_move + h(build | 1 << i) < bound):
+                rg = ctx.regrasp(placements[i])
+                if rg is not None:
+                    r = rg.best(occ, on_table)
+                    if r is not None:
+                        choice, cost = ("regrasp", (r[1], r[2])), r[0] + k_regrasp
+            if choice is None:
+                continue
+            nb = build | 1 << i
+            ng = g + cost
+            if ng < g_best.get(nb, math.inf):
+                if release_masks is not None and nb != full and dead(nb):
+                    g_best[nb] = -math.inf  # never expand it
+                    continue
+                g_best[nb] = ng
+                parent[nb] = (build, i, choice)
+                heapq.heappush(heap, (ng + h(nb), ng, nb))
+    return None
+
+
+def _branch_and_bound(ctx: _Context, solutions, allow_regrasp: bool) -> tuple[_Found | None, int]:
+    """Lowest-cost plan over all solutions; returns it and how many were searched."""
+    all_pls = [s.placements for s in solutions]
+    if not all_pls:
+        return None, 0
+    keys: dict[tuple, int] = {}
+    reps: list[Placement] = []
+    ids = np.empty((len(all_pls), len(all_pls[0])), dtype=np.int64)
+    for r, pls in enumerate(all_pls):
+        for c, p in enumerate(pls):
+            k = (p.piece, p.label, p.offset)
+            j = keys.get(k)
+            if j is None:
+                j = keys[k] = len(reps)
+                reps.append(p)
+            ids[r, c] = j
+    lb_of = np.array([ctx.lower_bound(p, allow_regrasp) for p in reps])
+    lbs = lb_of[ids].sum(axis=1)
+    ranked = [(float(lbs[r]), r, all_pls[r]) for r in np.argsort(lbs, kind="stable") if np.isfinite(lbs[r])]
+    best: _Found | None = None
+    searched = 0
+    for lb, _, pls in ranked:
+        if best is not None and lb >= best.cost:
+            break
+        searched += 1
+        found = _search_solution(ctx, pls, allow_regrasp, best.cost if best else math.inf)
+        if found is not None and (best is None or found.cost < best.cost):
+            best = found
+    return best, searched
+
+
+def plan_assembly(shape: Shape, layout: Layout, gripper: GripperConfig | str = "2dof", *,
+                  strategy: str = "first", weights: CostWeights = DEFAULT_WEIGHTS,
+                  reach: ReachArea = DEFAULT_REACH, analyze: bool = False,
+                  solutions=None) -> AssemblyPlan:
+    """Plans how to build `shape` from the blocks of `layout` with `gripper`.
+
+    `solutions` may pass precomputed solver solutions (else `solve(shape)` runs and is
+    timed). Raises LayoutError for an unusable layout and PlanningError, naming the
+    stage, when no plan exists.
+    """
+    t_start = time.perf_counter()
+    if strategy not in STRATEGIES:
+        raise PlanningError(f"unknown strategy {strategy!r}; use one of {', '.join(STRATEGIES)}")
+    g = gripper_config(gripper) if isinstance(gripper, str) else gripper
+    validate_layout(layout, shape, reach=reach)
+    pieces = shape.pieces
+    planner = MovePlanner(g, weights, layout.unit)
+
+    # Pre-positioning (paper §7.2): ambiguous and upright blocks go to spots of their own.
+    flagged = [b for b in layout.blocks if b.ambiguous or is_upright(pieces[b.piece], b.label)]
+    pre_moves: list[Move] = []
+    current = layout
+    if flagged:
+        spots = find_spots(layout, shape.extent, reach, len(flagged) + 1, pieces)
+        index = {n: i for i, n in enumerate(pieces.names)}
+        for b, spot in zip(flagged, spots):
+            others = [(index[o.piece], pieces[o.piece], o) for o in current.blocks if o.piece != b.piece]
+            on_table = sum(1 << index[o.piece] for o in current.blocks if o.piece != b.piece)
+            cand, pose = plan_preposition(planner, pieces[b.piece], b, spot, Neighbours(others, layout.unit),
+                                          on_table)
+            pre_moves.append(_move(cand, "preposition", release_pose=pose))
+            current = current.with_block(pose)
+        regrasp_spot = spots[-1]
+    else:
+        def regrasp_spot():
+            return find_spots(layout, shape.extent, reach, 1, pieces)[0]
+    ctx = _Context(shape, current, planner, regrasp_spot, weights)
+
+    # Solutions (paper §5.1).
+    t = time.perf_counter()
+    sols = solve(shape).solutions if solutions is None else tuple(solutions)
+    solve_ms = (time.perf_counter() - t) * 1e3
+    if not sols:
+        raise PlanningError(f"solving stage: shape {shape.name!r} has no assembly solution "
+                            f"with pieces {', '.join(pieces.names)}")
+
+    stats = dict(strategy=strategy, solutions=len(sols), solve_ms=solve_ms)
+    if analyze:
+        t = time.perf_counter()
+        costs = []
+        for s in sols:
+            f = _search_solution(ctx, s.placements, allow_regrasp=False)
+            if f is not None:
+                costs.append(f.cost)
+        stats.update(check_all_ms=(time.perf_counter() - t) * 1e3, direct_solutions=len(costs),
+                     best_direct_cost=min(costs) if costs else None,
+                     mean_direct_cost=float(np.mean(costs)) if costs else None)
+
+    found = None
+    searched = 0
+    t = time.perf_counter()
+    if strategy == "first":
+        for s in sols:
+            searched += 1
+            found = _search_solution(ctx, s.placements, allow_regrasp=False)
+            if found is not None:
+                stats.update(first_direct_cost=found.cost, first_direct_ms=(time.perf_counter() - t) * 1e3)
+                break
+        if found is None:
+            t = time.perf_counter()
+            found, n = _branch_and_bound(ctx, sols, allow_regrasp=True)
+            searched += n
+            stats.update(regrasp_ms=(time.perf_counter() - t) * 1e3)
+    else:
+        found, searched = _branch_and_bound(ctx, sols, allow_regrasp=True)
+        if ctx.regrasp_seconds:
+            stats.update(regrasp_ms=ctx.regrasp_seconds * 1e3)
+    if found is None:
+        raise PlanningError(_failure_reason(ctx, sols))
+
+    moves = list(pre_moves)
+    for i, (kind, choice) in found.steps:
+        if kind == "direct":
+            moves.append(_move(choice, "place", cells=found.placements[i].cells))
+        else:
+            c1, c2 = choice
+            moves.append(_move(c1, "regrasp", release_pose=ctx.spot.pose(c1.piece.name, c1.item[0])))
+            moves.append(_move(c2, "place", cells=found.placements[i].cells))
+    cost = sum(m.cost for m in moves) + weights.k_regrasp * sum(m.kind != "place" for m in moves)
+    regrasps = sum(m.kind == "regrasp" for m in moves)
+    stats.update(total_ms=(time.perf_counter() - t_start) * 1e3, solutions_searched=searched,
+                 regrasps=regrasps, prepositions=len(pre_moves))
+    names = pieces.names
+    plan = AssemblyPlan(shape, g.name, strategy, layout, found.placements,
+                        tuple(names[i] for i, _ in found.steps), tuple(moves), float(cost), PlanStats(**stats))
+    log.info("planned %s with %s (%s): %d moves, cost %.0f, %.1f ms", shape.name, g.name, strategy,
+             len(moves), cost, plan.stats.total_ms)
+    return plan
+
+
+def _move(c: Candidate, kind: str, cells=(), release_pose: BlockPose | None = None) -> Move:
+    gr = c.grasp()
+    X_TB = c.target.X_TF @ placement_pose(c.piece, gr.target_label, c.target.offset, c.planner.unit)
+    return Move(c.piece.name, kind, gr.pickup_X_TG, gr.pickup_tilt, gr.release_X_TG, gr.release_tilt,
+                gr.width, gr.opening, gr.cost, gr.X_PB, c.source, gr.target_label, X_TB,
+                tuple(tuple(x) for x in cells), release_pose)
+
+
+def _failure_reason(ctx: _Context, sols) -> str:
+    """Which stage stopped every solution (for the PlanningError message)."""
+    no_sequence = 0
+    no_grasp: dict[str, int] = {}
+    for s in sols:
+        graph = AssemblyGraph(ctx.shape, s.placements, ctx.stability)
+        if not graph.can_finish(0):
+            no_sequence += 1
+            continue
+        for p in s.placements:
+            if not ctx.direct(p) and ctx.regrasp(p) is None:
+                no_grasp[p.piece] = no_grasp.get(p.piece, 0) + 1
+    if no_sequence == len(sols):
+        return (f"sequence stage: none of the {len(sols)} solutions of {ctx.shape.name!r} can be built "
+                f"by lowering blocks vertically into stable intermediate builds")
+    if no_grasp:
+        worst = ", ".join(f"{k} ({v})" for k, v in sorted(no_grasp.items(), key=lambda kv: -kv[1]))
+        return (f"grasp stage: no direct move or re-grasp reaches the target pose for some blocks "
+                f"in every buildable solution of {ctx.shape.name!r} "
+                f"(blocks without a grasp, by number of solutions: {worst}) with the "
+                f"{ctx.planner.gripper.name} gripper")
+    return (f"grasp stage: every buildable solution of {ctx.shape.name!r} has a move whose fingers are "
+            f"blocked by placed or neighbouring blocks in every order, with the "
+            f"{ctx.planner.gripper.name} gripper")
+
+
+def prepare(shape: Shape, gripper: GripperConfig | str = "2dof", solutions=None,
+            unit: float | None = None) -> float:
+    """Fills the process-wide tables the planner uses for `shape` and `gripper`, for any
+    layout: the integer grasp candidates of every placement of every solution from every
+    stable resting orientation, and the stability of the solutions' builds. Returns the
+    seconds it took. Planning afterwards skips that work (call it when the target shape
+    becomes known, before the blocks are perceived)."""
+    t = time.perf_counter()
+    g = gripper_config(gripper) if isinstance(gripper, str) else gripper
+    from soma_drake.core.pieces import DEFAULT_UNIT
+    mp = MovePlanner(g, DEFAULT_WEIGHTS, DEFAULT_UNIT if unit is None else unit)
+    sols = solve(shape).solutions if solutions is None else tuple(solutions)
+    grid = CellGrid(shape.extent)
+    seen = set()
+    for s in sols:
+        AssemblyGraph(shape, s.placements).can_finish(0)
+        for p in s.placements:
+            key = (p.piece, p.label, p.offset)
+            if key in seen:
+                continue
+            seen.add(key)
+            piece = shape.pieces[p.piece]
+            for l0 in piece.stable_labels():
+                mp._integer_candidates(piece, l0, p.label, tuple(p.offset), grid)
+    for piece in shape.pieces:
+        for l0 in piece.stable_labels():
+            for cls in piece.stable_classes():
+                ext = tuple(int(v) for v in piece.oriented_cells(cls[0]).max(axis=0) + 1)
+                mp._integer_candidates(piece, l0, cls[0], (0, 0, 0), CellGrid(ext))
+    return time.perf_counter() - t

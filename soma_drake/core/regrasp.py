@@ -1,0 +1,178 @@
+"""Re-grasps and pre-positioning through a stable intermediate pose (paper §5.4, §7.2).
+
+When no single vertical-pickup move takes a block from its table pose to its target
+pose, the block goes there in two moves: first onto a free spot of the table in a
+stable intermediate orientation, then from there into the target (Algorithm 4). We
+evaluate every stable intermediate orientation -- and every labelling of it, since a
+symmetric block lands in the same cells under several body frames -- and keep the
+cheapest pair of moves that is free at the time of the move.
+
+The same first move pre-positions blocks before planning: blocks that perception
+flagged `ambiguous`, and upright blocks (taller than `layout.UPRIGHT_CELLS`) that the
+gripper could hit on its way down (paper §7.2). They go to spots of their own, lying
+in their cheapest reachable stable, not upright orientation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Sequence
+
+import numpy as np
+
+from soma_drake.core.grasps import Candidate, MovePlanner, Neighbours, Target
+from soma_drake.core.layout import BlockPose, Layout, ReachArea, block_footprint, is_upright, target_footprint
+from soma_drake.core.pieces import Piece
+from soma_drake.core.poses import make_transform, rot_z
+from soma_drake.core.sequences import CellGrid
+from soma_drake.errors import PlanningError
+
+#: Room kept around a spot (metres): the largest Soma block's half diagonal plus the
+#: palm's half width, so that the gripper misses everything else on the table.
+SPOT_CLEARANCE = 0.05
+
+
+@dataclass(frozen=True)
+class Spot:
+    """A free place on the table for a block in transit: centre and yaw in T."""
+
+    x: float
+    y: float
+    yaw: float
+
+    def target(self, piece: Piece, label: int, unit: float) -> Target:
+        """The release target of `piece` lying at this spot in orientation `label`."""
+        return _spot_target(self, piece, label, unit)
+
+    def pose(self, piece: str, label: int) -> BlockPose:
+        return BlockPose(piece, label, self.x, self.y, self.yaw)
+
+
+@lru_cache(maxsize=4096)
+def _spot_target(spot: Spot, piece: Piece, label: int, unit: float) -> Target:
+    ext = piece.oriented_cells(label).max(axis=0) + 1
+    X_TC = make_transform(rot_z(spot.yaw), np.array([spot.x, spot.y, 0.0]))
+    X_CF = make_transform(np.eye(3), np.array([-ext[0] * unit / 2, -ext[1] * unit / 2, 0.0]))
+    return Target(label, (0, 0, 0), X_TC @ X_CF, CellGrid(tuple(int(v) for v in ext)))
+
+
+def find_spots(layout: Layout, extent: Sequence[int], reach: ReachArea, count: int,
+               pieces, clearance: float = SPOT_CLEARANCE, step: float = 0.02) -> list[Spot]:
+    """`count` free spots, nearest to the target first: a block's half diagonal plus
+    `clearance` from every block and from the other spots, one unit more from the
+    target area, and inside `reach`.
+
+    Raises PlanningError when the table has no room left.
+    """
+    r = 1.9 * layout.unit  # half diagonal of a 3 x 2 block footprint
+    xs = np.arange(reach.x_min + r, reach.x_max - r + 1e-9, step)
+    ys = np.arange(reach.y_min + r, reach.y_max - r + 1e-9, step)
+    pts = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
+    rad = np.hypot(pts[:, 0] - reach.base_x, pts[:, 1] - reach.base_y)
+    ok = (rad >= reach.r_min + r) & (rad <= reach.r_max - r)
+    ok &= _distance_to_convex(pts, target_footprint(layout, extent)) >= r + clearance + layout.unit
+    for b in layout.blocks:
+        ok &= _distance_to_convex(pts, block_footprint(pieces[b.piece], b, layout.unit)) >= r + clearance
+    pts = pts[ok]
+    order = np.argsort(np.hypot(pts[:, 0] - layout.target_x, pts[:, 1] - layout.target_y), kind="stable")
+    spots: list[Spot] = []
+    for i in order:
+        p = pts[i]
+        if any(math.hypot(p[0] - s.x, p[1] - s.y) < 2 * r + clearance for s in spots):
+            continue
+        spots.append(Spot(float(p[0]), float(p[1]), layout.target_yaw))
+        if len(spots) == count:
+            return spots
+    raise PlanningError(f"re-grasp stage: found only {len(spots)} of {count} free table spots "
+                        f"for re-grasping or pre-positioning; clear the table or enlarge the reach area")
+
+
+def _distance_to_convex(pts: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Distance of each point to a counter-clockwise convex polygon (0 inside)."""
+    a = poly
+    b = np.roll(poly, -1, axis=0)
+    ab = b - a
+    ap = pts[:, None, :] - a[None]
+    t = np.clip(np.einsum("pkd,kd->pk", ap, ab) / np.einsum("kd,kd->k", ab, ab), 0.0, 1.0)
+    d = np.linalg.norm(ap - t[..., None] * ab[None], axis=2).min(axis=1)
+    inside = np.all(ab[None, :, 0] * ap[..., 1] - ab[None, :, 1] * ap[..., 0] >= 0, axis=1)
+    return np.where(inside, 0.0, d)
+
+
+@dataclass
+class Regrasp:
+    """Two-move options for one block into one target: per intermediate labelling, the
+    first move's candidates (to the spot) and the second's (from the spot)."""
+
+    spot: Spot
+    options: list[tuple[int, list[Candidate], list[Candidate]]]  # (label at spot, move 1, move 2)
+    lower_bound: float  # cost of the cheapest pair ignoring what may block it
+
+    def best(self, occupied: int, on_table: int) -> tuple[float, Candidate, Candidate] | None:
+        """The cheapest free pair (cost, move 1, move 2), or None."""
+        best = None
+        for _, first, second in self.options:
+            c1 = next((c for c in first if c.free(0, on_table)), None)
+            if c1 is None:
+                continue
+            if best is not None and c1.cost + second[0].cost >= best[0]:
+                continue
+            c2 = next((c for c in second if c.free(occupied, on_table)), None)
+            if c2 is None:
+                continue
+            total = c1.cost + c2.cost
+            if best is None or total < best[0]:
+                best = (total, c1, c2)
+        return best
+
+
+def plan_regrasp(planner: MovePlanner, piece: Piece, source: BlockPose, target: Target,
+                 spot: Spot, neighbours: Neighbours, first_moves: dict | None = None) -> Regrasp | None:
+    """All two-move options through a stable orientation at `spot` (Algorithm 4);
+    None when no intermediate orientation gives a feasible pair.
+
+    `first_moves` caches the moves onto the spot, which do not depend on the target.
+    """
+    key = (piece.name, source, spot)
+    by_label = None if first_moves is None else first_moves.get(key)
+    if by_label is None:
+        by_label = {}
+        for cls in piece.stable_classes():
+            for c in planner.grasps(piece, source, spot.target(piece, cls[0], planner.unit), neighbours):
+                by_label.setdefault(c.item[0], []).append(c)
+        if first_moves is not None:
+            first_moves[key] = by_label
+    options = []
+    lb = math.inf
+    for label, first in by_label.items():
+        second = planner.grasps(piece, spot.pose(piece.name, label), target, neighbours)
+        if not second:
+            continue
+        options.append((label, first, second))
+        lb = min(lb, first[0].cost + second[0].cost)
+    if not options:
+        return None
+    options.sort(key=lambda o: o[1][0].cost + o[2][0].cost)
+    return Regrasp(spot, options, lb)
+
+
+def plan_preposition(planner: MovePlanner, piece: Piece, source: BlockPose, spot: Spot,
+                     neighbours: Neighbours, on_table: int) -> tuple[Candidate, BlockPose]:
+    """The cheapest move of a flagged block onto `spot` in a stable, not upright
+    orientation, and the block's pose there. PlanningError when there is none."""
+    best = None
+    for cls in piece.stable_classes():
+        if is_upright(piece, cls[0]):
+            continue
+        mid = spot.target(piece, cls[0], planner.unit)
+        for c in planner.grasps(piece, source, mid, neighbours):
+            if c.free(0, on_table):
+                if best is None or c.cost < best.cost:
+                    best = c
+                break
+    if best is None:
+        raise PlanningError(f"pre-positioning stage: block {piece.name} (orientation {source.label}) "
+                            f"cannot be moved to a flat orientation at a free spot")
+    return best, spot.pose(piece.name, best.item[0])

@@ -1,0 +1,1 @@
+"""Drake models generated from the project's definitions: blocks, grippers, table."""

@@ -1,0 +1,137 @@
+"""Soma (polycube) blocks as Drake models, generated from `Piece` definitions.
+
+A block's body frame is the block frame B of `soma_drake.core.poses`: the cube of
+piece cell c occupies unit * [c, c + 1]. Each unit cube is one collision box (so
+contact sees the true polycube, not its hull) and one visual box in the piece's
+colour. Mass and inertia are those of solid wood (paper §3: 25 mm wooden blocks).
+
+Public API, kept stable for perception and planning:
+  * `block_sdf(piece, unit=DEFAULT_UNIT) -> str` — an SDFormat model of one block;
+  * `add_block(plant, piece, ...) -> ModelInstanceIndex`;
+  * `add_blocks(plant, blocks, X_WT=..., ...) -> list[ModelInstanceIndex]` — blocks
+    at given X_TB poses (from `soma_drake.core.poses.block_pose`), free or welded;
+  * `block_body(plant, instance)`.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Iterable, Sequence
+
+import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import ModelInstanceIndex
+
+from soma_drake.core.pieces import DEFAULT_UNIT, Piece
+from soma_drake.errors import PieceError
+from soma_drake.models.sdf import WOOD, ContactMaterial, as_transform, inertia_text, pose_text, rgba_text
+
+log = logging.getLogger(__name__)
+
+#: Density of the wooden blocks, kg/m^3 (beech/maple ~ 650-750).
+WOOD_DENSITY = 700.0
+
+#: Name of a block's single body inside its model instance.
+BODY_NAME = "block"
+
+
+def block_model_name(piece: Piece, index: int | None = None, prefix: str = "block") -> str:
+    """Model instance name of a block: 'block_V', or 'block_V_2' for a second copy."""
+    return f"{prefix}_{piece.name}" if index is None else f"{prefix}_{piece.name}_{index}"
+
+
+def block_mass_properties(piece: Piece, unit: float = DEFAULT_UNIT,
+                          density: float = WOOD_DENSITY) -> tuple[float, np.ndarray, np.ndarray]:
+    """(mass kg, p_BBcm, I_BBcm_B 3x3) of a solid block made of the piece's unit cubes."""
+    m_cube = density * unit ** 3
+    centres = (piece.cells_array + 0.5) * unit
+    mass = m_cube * len(centres)
+    p_com = centres.mean(axis=0)
+    I = np.zeros((3, 3))
+    for c in centres:
+        d = c - p_com
+        I += np.eye(3) * (m_cube * unit * unit / 6.0) + m_cube * (d @ d * np.eye(3) - np.outer(d, d))
+    return mass, p_com, I
+
+
+def block_sdf(piece: Piece, unit: float = DEFAULT_UNIT, *, density: float = WOOD_DENSITY,
+              color: Sequence[float] | None = None, material: ContactMaterial = WOOD,
+              model_name: str | None = None, static: bool = False) -> str:
+    """SDFormat text of one block: body `block`, frame B, one box per unit cube.
+
+    `color` defaults to `piece.color`; `static` makes a fixed model (e.g. a target
+    shape mock-up or a perception fixture).
+    """
+    if not unit > 0:
+        raise PieceError(f"block {piece.name!r}: unit must be positive, got {unit!r}")
+    if not density > 0:
+        raise PieceError(f"block {piece.name!r}: density must be positive, got {density!r}")
+    name = model_name or block_model_name(piece)
+    rgba = rgba_text(piece.color if color is None else color)
+    mass, p_com, I = block_mass_properties(piece, unit, density)
+    # Collision boxes are a hair smaller than the unit so that touching cubes of two
+    # blocks placed exactly side by side do not start in penetration.
+    c_size = unit * 0.998
+    elements = []
+    for i, cell in enumerate(piece.cells):
+        pose = pose_text(p=(np.asarray(cell, dtype=float) + 0.5) * unit)
+        elements.append(
+            f"<collision name='cube_{i}'><pose>{pose}</pose>"
+            f"<geometry><box><size>{c_size:.9g} {c_size:.9g} {c_size:.9g}</size></box></geometry>"
+            f"{material.proximity_text()}</collision>"
+            f"<visual name='cube_{i}'><pose>{pose}</pose>"
+            f"<geometry><box><size>{unit:.9g} {unit:.9g} {unit:.9g}</size></box></geometry>"
+            f"<material><diffuse>{rgba}</diffuse></material></visual>")
+    return (
+        "<?xml version='1.0'?>\n"
+        "<sdf version='1.9' xmlns:drake='http://drake.mit.edu'>"
+        f"<model name='{name}'>"
+        f"<static>{'true' if static else 'false'}</static>"
+        f"<link name='{BODY_NAME}'>"
+        f"<inertial><pose>{pose_text(p=p_com)}</pose><mass>{mass:.9g}</mass>"
+        f"<inertia>{inertia_text(I)}</inertia></inertial>"
+        + "".join(elements) +
+        "</link></model></sdf>\n")
+
+
+def add_block(plant: MultibodyPlant, piece: Piece, *, unit: float = DEFAULT_UNIT,
+              model_name: str | None = None, **sdf_options) -> ModelInstanceIndex:
+    """Adds one (free) block to `plant` (before Finalize) and returns its model instance."""
+    text = block_sdf(piece, unit, model_name=model_name, **sdf_options)
+    (instance,) = Parser(plant).AddModelsFromString(text, "sdf")
+    return instance
+
+
+def add_blocks(plant: MultibodyPlant, blocks: Iterable[tuple[Piece, object]], *,
+               X_WT=None, unit: float = DEFAULT_UNIT, fixed: bool = False,
+               name_prefix: str = "block", **sdf_options) -> list[ModelInstanceIndex]:
+    """Adds blocks at poses X_TB (4x4 or RigidTransform) on a table whose frame is X_WT.
+
+    Free blocks get X_WB = X_WT X_TB as their default pose (before Finalize);
+    `fixed=True` welds them to the world there instead. Repeated pieces get numbered
+    model names (block_V, block_V_2, ...; `name_prefix` replaces "block").
+    """
+    X_WT = RigidTransform() if X_WT is None else as_transform(X_WT)
+    counts: dict[str, int] = {}
+    instances = []
+    for piece, X_TB in blocks:
+        counts[piece.name] = counts.get(piece.name, 0) + 1
+        n = counts[piece.name]
+        name = block_model_name(piece, None if n == 1 else n, name_prefix)
+        instance = add_block(plant, piece, unit=unit, model_name=name, **sdf_options)
+        X_WB = X_WT @ as_transform(X_TB)
+        body = plant.GetBodyByName(BODY_NAME, instance)
+        if fixed:
+            plant.WeldFrames(plant.world_frame(), body.body_frame(), X_WB)
+        else:
+            plant.SetDefaultFloatingBaseBodyPose(body, X_WB)
+        instances.append(instance)
+    log.debug("added %d blocks", len(instances))
+    return instances
+
+
+def block_body(plant: MultibodyPlant, instance: ModelInstanceIndex):
+    """The single rigid body (frame B) of a block model instance."""
+    return plant.GetBodyByName(BODY_NAME, instance)

@@ -1,0 +1,144 @@
+"""Colour segmentation of block images (paper §4.1), classical and calibrated.
+
+The paper segments the ceiling image with a learned network (Deeplab-v3). Here the
+segmenter is an interface (`Segmenter.segment(rgb) -> class image`), so a learned
+model can plug in; the implementation shipped is a nearest-centroid classifier in
+CIELAB, calibrated from the block colours, with the lightness weighted down so that
+the shading of a face (lit top, darker sides, exposure changes) does not change its
+class: chroma is measured relative to lightness (`LabColorSegmenter.features`). A 32^3 lookup table over RGB makes it one indexing operation per pixel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, Sequence
+
+import cv2
+import numpy as np
+
+from soma_drake.core.pieces import PieceSet
+from soma_drake.errors import PerceptionError
+
+BACKGROUND = -1   # table, floor, anything not a block
+UNKNOWN = -2      # a colour that is no class (too far from every centroid)
+
+
+class Segmenter(Protocol):
+    """Per-pixel classes: index into `names`, BACKGROUND or UNKNOWN."""
+
+    names: tuple[str, ...]
+
+    def segment(self, rgb: np.ndarray) -> np.ndarray: ...
+
+
+def rgb_to_lab(rgb: np.ndarray) -> np.ndarray:
+    """(..., 3) uint8 or 0..1 float sRGB -> CIELAB (L 0..100, a, b)."""
+    a = np.asarray(rgb)
+    f = a.astype(np.float32) / 255.0 if a.dtype == np.uint8 else a.astype(np.float32)
+    flat = f.reshape(-1, 1, 3)
+    return cv2.cvtColor(flat, cv2.COLOR_RGB2Lab).reshape(a.shape[:-1] + (3,))
+
+
+@dataclass
+class LabColorSegmenter:
+    """Nearest centroid in CIELAB with lightness weighted by `lightness_weight`.
+
+    `centroids[k]` is the Lab colour of class `names[k]`; `background` are Lab colours
+    of the table; a pixel farther than `max_distance` from every class and background
+    colour is UNKNOWN, a pixel darker than `min_lightness` is UNKNOWN too (shadowed
+    faces carry no colour).
+    """
+
+    names: tuple[str, ...]
+    centroids: np.ndarray
+    background: np.ndarray
+    lightness_weight: float = 0.15
+    max_distance: float = 30.0
+    min_lightness: float = 12.0
+
+    def __post_init__(self):
+        self.centroids = np.atleast_2d(np.asarray(self.centroids, dtype=np.float32))
+        self.background = np.atleast_2d(np.asarray(self.background, dtype=np.float32))
+        if len(self.names) != len(self.centroids):
+            raise PerceptionError(f"colour segmenter: {len(self.names)} names but {len(self.centroids)} colours")
+        self._lut = self._build_lut()
+
+    def _build_lut(self) -> np.ndarray:
+        levels = (np.arange(32, dtype=np.float32) * 8 + 4)
+        r, g, b = np.meshgrid(levels, levels, levels, indexing="ij")
+        rgb = np.stack([r, g, b], axis=-1).reshape(-1, 3) / 255.0
+        lab = rgb_to_lab(rgb)
+        return self._classify_lab(lab).astype(np.int8).reshape(32, 32, 32)
+
+    def features(self, lab: np.ndarray) -> np.ndarray:
+        """Shading-invariant features: chroma relative to lightness, and damped lightness.
+
+        A face in shadow keeps its hue and its ratio of chroma to lightness, so
+        (a / L, b / L) stays put while L drops; the table's is near 0.
+        """
+        lab = np.asarray(lab, dtype=np.float32)
+        L = np.maximum(lab[..., 0:1], 5.0)
+        return np.concatenate([lab[..., 0:1] * self.lightness_weight, 60.0 * lab[..., 1:3] / L], axis=-1)
+
+    def _classify_lab(self, lab: np.ndarray) -> np.ndarray:
+        refs = self.features(np.concatenate([self.centroids, self.background]))
+        d = np.linalg.norm(self.features(lab)[:, None, :] - refs[None], axis=2)
+        k = np.argmin(d, axis=1)
+        out = np.where(k < len(self.names), k, BACKGROUND)
+        out[d[np.arange(len(lab)), k] > self.max_distance] = UNKNOWN
+        out[lab[:, 0] < self.min_lightness] = UNKNOWN
+        return out
+
+    def segment(self, rgb: np.ndarray) -> np.ndarray:
+        """(H, W) int8 classes of an (H, W, 3) uint8 RGB image."""
+        if rgb.ndim != 3 or rgb.shape[2] < 3 or rgb.dtype != np.uint8:
+            raise PerceptionError(f"colour segmenter: expected an (H, W, 3) uint8 image, got {rgb.shape} {rgb.dtype}")
+        q = rgb[:, :, :3] >> 3
+        return self._lut[q[:, :, 0], q[:, :, 1], q[:, :, 2]]
+
+    @staticmethod
+    def from_pieces(pieces: PieceSet, table_rgb: Sequence[float] = (0.78, 0.76, 0.72), **kw) -> "LabColorSegmenter":
+        """Uncalibrated: the nominal piece colours (0..1 sRGB) and the table colour."""
+        lab = rgb_to_lab(np.array([p.color for p in pieces], dtype=np.float32))
+        bg = rgb_to_lab(np.array([table_rgb], dtype=np.float32))
+        return LabColorSegmenter(tuple(pieces.names), lab, bg, **kw)
+
+    @staticmethod
+    def calibrate(images: Sequence[np.ndarray], masks: Sequence[np.ndarray], names: Sequence[str],
+                  min_lightness: float = 12.0, **kw) -> "LabColorSegmenter":
+        """From reference images and per-pixel masks (k = names[k], -1 = table).
+
+        Each class gets the median Lab of its lit pixels (lightness above
+        `min_lightness`), which is what the camera sees under the cell's lighting.
+        """
+        labs, keys = [], []
+        for img, m in zip(images, masks):
+            lab = rgb_to_lab(img[:, :, :3]).reshape(-1, 3)
+            labs.append(lab)
+            keys.append(np.asarray(m).reshape(-1))
+        lab = np.concatenate(labs)
+        key = np.concatenate(keys)
+        lit = lab[:, 0] >= min_lightness
+        cents = []
+        for k, name in enumerate(names):
+            sel = (key == k) & lit
+            if sel.sum() < 20:
+                raise PerceptionError(f"colour calibration: class {name!r} has only {int(sel.sum())} lit pixels")
+            cents.append(np.median(lab[sel], axis=0))
+        sel = (key == -1) & lit
+        if sel.sum() < 20:
+            raise PerceptionError("colour calibration: no table pixels in the reference images")
+        bg = np.median(lab[sel], axis=0)[None]
+        return LabColorSegmenter(tuple(names), np.array(cents), bg, min_lightness=min_lightness, **kw)
+
+
+def majority_class(classes: np.ndarray, us: np.ndarray, vs: np.ndarray, names: Sequence[str],
+                   min_fraction: float = 0.5) -> str | None:
+    """The class most of pixels (us, vs) have, when it is at least `min_fraction` of them."""
+    c = classes[vs, us].astype(np.int64)
+    c = c[c >= 0]
+    if len(c) == 0:
+        return None
+    counts = np.bincount(c, minlength=len(names))
+    k = int(np.argmax(counts))
+    return names[k] if counts[k] >= min_fraction * len(us) else None

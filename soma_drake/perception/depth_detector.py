@@ -1,0 +1,385 @@
+"""Depth-based block detection (paper §4.2): type, orientation label and pose per block.
+
+Per view: heights above the table -> spike filter -> heightmap segments -> rotated
+bounding box -> the segment's heights read into a small integer array in the box frame
+-> matched against every orientation of every piece -> the block outline fitted to
+the top-face edges for a sub-millimetre pose. Several views (an overview and close-ups
+from the wrist camera) fuse into one estimate per block, and views that look under an
+overhang settle orientations a single top view cannot tell apart.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Callable, Iterable, Sequence
+
+import cv2
+import numpy as np
+
+from soma_drake.core.pieces import DEFAULT_UNIT, SOMA, Piece, PieceSet
+from soma_drake.core.rotations import compose
+from soma_drake.errors import PerceptionError
+from soma_drake.perception.camera import View, project
+from soma_drake.perception.carving import cell_free_votes
+from soma_drake.perception.heightmap import (EdgePoints, Heightmap, HeightmapConfig, Segment,
+                                             ViewGeometry, build_heightmap, depth_geometry,
+                                             top_face_edges)
+from soma_drake.perception.refine import fit_planar_pose
+from soma_drake.perception.results import BlockDetection, Detections, PerceptionIssue
+from soma_drake.perception.templates import (Template, TemplateLibrary, match_heights,
+                                             template_edges, template_library)
+
+log = logging.getLogger(__name__)
+
+QUARTER = math.pi / 2
+
+
+@dataclass(frozen=True)
+class DepthDetectorConfig:
+    """Parameters of the depth block detector (metres unless said otherwise)."""
+
+    heightmap: HeightmapConfig = field(default_factory=HeightmapConfig)
+    unit: float = DEFAULT_UNIT
+    extent_tolerance: float = 0.3     # box sides within this many units of a whole number
+    cell_margin: float = 0.2          # part of a cell (units) ignored at its borders
+    min_cell_points: int = 3
+    max_mismatch: float = 0.15        # fraction of observed cells allowed to disagree
+    not_flat_fraction: float = 0.35   # top points off every level -> the block is tilted
+    refine: bool = True
+    fuse_distance: float = 0.5        # units: detections closer than this are one block
+    max_view_angle: float = math.radians(40)  # blocks seen more obliquely are not typed
+
+
+@dataclass
+class _ViewBlock:
+    """A block found in one view, before fusion."""
+
+    templates: tuple[Template, ...]   # candidate classes (one unless ambiguous)
+    x: float
+    y: float
+    yaw: float
+    cov: np.ndarray
+    confidence: float
+    edge_points: int
+    color_piece: str | None
+    geom: ViewGeometry
+
+
+def wrap_pose(piece: Piece, label: int, yaw: float) -> tuple[int, float]:
+    """(canonical label, yaw in [0, pi/2)) for the same physical pose R = Rz(yaw) R(label)."""
+    k = math.floor(yaw / QUARTER)
+    yaw_w = yaw - k * QUARTER
+    if yaw_w >= QUARTER - 1e-12:
+        yaw_w -= QUARTER
+        k += 1
+    lab = compose(1 + (k % 4), label)
+    return piece.canonical_label(lab), yaw_w
+
+
+def align_yaw(piece: Piece, label: int, yaw: float, ref_label: int, ref_yaw: float) -> float | None:
+    """Yaw of pose (label, yaw) expressed with `ref_label`, nearest to `ref_yaw`; None if
+    the two poses are different orientation classes."""
+    best = None
+    for k in range(4):
+        if piece.canonical_label(compose(1 + k, label)) != piece.canonical_label(ref_label):
+            continue
+        y = yaw - k * QUARTER
+        y = ref_yaw + (y - ref_yaw + math.pi) % (2 * math.pi) - math.pi
+        if best is None or abs(y - ref_yaw) < abs(best - ref_yaw):
+            best = y
+    return best
+
+
+class DepthBlockDetector:
+    """Detects the blocks of a piece set in wrist-camera depth views.
+
+    `color_classifier(view, us, vs) -> piece name | None`, when given and the view has
+    colour, types a segment by its colour as a cross-check and a tie-breaker.
+    """
+
+    def __init__(self, pieces: PieceSet = SOMA, config: DepthDetectorConfig | None = None,
+                 color_classifier: Callable | None = None):
+        self.pieces = pieces
+        self.config = config or DepthDetectorConfig()
+        self.library: TemplateLibrary = template_library(pieces)
+        self.color_classifier = color_classifier
+
+    # -- one view -------------------------------------------------------------------
+
+    def _analyse(self, view: View) -> tuple[list[_ViewBlock], list[PerceptionIssue], ViewGeometry]:
+        if view.depth is None:
+            raise PerceptionError(f"view {view.name!r}: the depth detector needs a depth image")
+        cfg = self.config
+        geom = depth_geometry(view, cfg.heightmap)
+        hm = build_heightmap(geom, cfg.heightmap)
+        edges = top_face_edges(geom, hm, cfg.unit, cfg.heightmap) if cfg.refine else None
+        blocks, issues = [], []
+        for seg in hm.segments:
+            result = self._segment(seg, geom, hm, edges)
+            if result is None:
+                continue
+            if isinstance(result, PerceptionIssue):
+                issues.append(result)
+            else:
+                blocks.append(result)
+        return blocks, issues, geom
+
+    def _segment(self, seg: Segment, geom: ViewGeometry, hm: Heightmap, edges: EdgePoints | None):
+        cfg = self.config
+        u = cfg.unit
+        pts = seg.points
+        cxy = pts[:, :2].mean(axis=0)
+        if seg.truncated or seg.occluded:
+            why = "partly out of view" if seg.truncated else "partly hidden behind another object"
+            return PerceptionIssue("truncated", f"view {geom.view.name!r}: an object at "
+                                   f"({cxy[0]:.3f}, {cxy[1]:.3f}) is {why}", *cxy)
+        cam = geom.view.X_TC[:3, 3]
+        if math.atan2(math.hypot(*(cxy - cam[:2])), cam[2]) > cfg.max_view_angle:
+            # So oblique a view hides parts of the block behind its own columns.
+            return None
+        rect = cv2.minAreaRect(pts[:, :2].astype(np.float32))
+        corners = cv2.boxPoints(rect).astype(float)
+        e = corners[1] - corners[0]
+        yaw = math.atan2(e[1], e[0]) % QUARTER
+        c, s = math.cos(yaw), math.sin(yaw)
+        R = np.array([[c, -s], [s, c]])
+        local = (pts[:, :2] - np.asarray(rect[0])) @ R
+        k = max(int(0.003 * len(local)), 0)
+        srt = np.sort(local, axis=0)
+        lo, hi = srt[k], srt[len(local) - 1 - k]
+        size = (hi - lo) / u
+        n = np.rint(size).astype(int)
+        centre = np.asarray(rect[0]) + R @ ((lo + hi) / 2)
+        z = pts[:, 2]
+        lvl = np.rint(z / u)
+        # A tilted block: its top points are off every cell level.
+        top = z > 0.6 * u
+        if top.sum() > 20:
+            off = np.abs(z[top] - lvl[top] * u) > 0.25 * u
+            if off.mean() > cfg.not_flat_fraction:
+                return PerceptionIssue("not_flat", f"view {geom.view.name!r}: the object at "
+                                       f"({centre[0]:.3f}, {centre[1]:.3f}) is not lying flat "
+                                       f"(its top faces are tilted)", *centre)
+        if np.any(np.abs(size - n) > cfg.extent_tolerance) or np.any(n < 1) \
+                or np.any(n > self.library.max_extent):
+            return self._unmatched(geom, centre, size, None, "its footprint "
+                                   f"{size[0]:.2f} x {size[1]:.2f} units is no piece's")
+        heights = self._read_heights(local - lo, z, n, geom, centre, yaw)
+        color_piece = None
+        if self.color_classifier is not None and geom.view.rgb is not None:
+            color_piece = self.color_classifier(geom.view, seg.u, seg.v)
+        match = match_heights(heights, self.library)
+        if not match.best or match.mismatches > cfg.max_mismatch * max(match.observed, 1):
+            return self._unmatched(geom, centre, size, heights, "its heights match no piece")
+        best = match.best
+        if color_piece is not None and len({t.piece.name for t in best}) > 1:
+            narrowed = tuple(t for t in best if t.piece.name == color_piece)
+            best = narrowed or best
+        x, y, th = float(centre[0]), float(centre[1]), yaw
+        cov = np.diag([(0.3 * u) ** 2, (0.3 * u) ** 2, 0.05 ** 2])
+        npts = 0
+        if cfg.refine and edges is not None:
+            mask = edges.segment == seg.index
+            t0 = best[0]
+            fit = fit_planar_pose(template_edges(t0.piece, t0.label, u), edges.xy[mask],
+                                  edges.level[mask], edges.normal[mask], x, y, th)
+            if fit.ok and math.hypot(fit.x - x, fit.y - y) < 0.3 * u and abs(fit.yaw - th) < 0.2:
+                x, y, th, cov, npts = fit.x, fit.y, fit.yaw, fit.covariance, fit.inliers
+        return _ViewBlock(best, x, y, th, cov, match.confidence, npts, color_piece, geom)
+
+    def _read_heights(self, q: np.ndarray, z: np.ndarray, n: np.ndarray, geom: ViewGeometry,
+                      centre: np.ndarray, yaw: float) -> np.ndarray:
+        """(nx, ny) integer column heights in the box frame, -1 where not observed."""
+        cfg = self.config
+        u = cfg.unit
+        ij = np.floor(q / u).astype(int)
+        frac = q / u - ij
+        central = np.all((frac > cfg.cell_margin) & (frac < 1 - cfg.cell_margin), axis=1)
+        central &= np.all((ij >= 0) & (ij < n), axis=1)
+        heights = np.full(tuple(n), -1, dtype=np.int64)
+        flat = ij[central, 0] * n[1] + ij[central, 1]
+        zc = z[central]
+        order = np.lexsort((zc, flat))          # by cell, then by height
+        bounds = np.searchsorted(flat[order], np.arange(n[0] * n[1] + 1))
+        missing = []
+        for k in range(n[0] * n[1]):
+            lo, hi = bounds[k], bounds[k + 1]
+            i, j = divmod(k, n[1])
+            if hi - lo >= cfg.min_cell_points:
+                z80 = zc[order[lo + int(0.8 * (hi - lo - 1))]]   # 80th percentile
+                heights[i, j] = max(int(np.rint(z80 / u)), 1)
+            else:
+                missing.append((i, j))
+        if missing:
+            # Empty columns: is the table visible at the cell centre?
+            c, s = math.cos(yaw), math.sin(yaw)
+            R = np.array([[c, -s], [s, c]])
+            loc = (np.array(missing, dtype=float) + 0.5 - n / 2.0) * u
+            xy = centre + loc @ R.T
+            p = np.column_stack([xy, np.zeros(len(xy))])
+            intr = geom.view.intrinsics
+            uu, vv, _ = project(intr, geom.view.X_TC, p)
+            for (i, j), a, b in zip(missing, np.rint(uu), np.rint(vv)):
+                if 0 <= a < intr.width and 0 <= b < intr.height:
+                    h = geom.height[int(b), int(a)]
+                    if np.isfinite(h) and h < cfg.heightmap.min_height:
+                        heights[i, j] = 0
+        return heights
+
+    def _unmatched(self, geom: ViewGeometry, centre, size, heights, why: str) -> PerceptionIssue:
+        u = self.config.unit
+        biggest = max(p.size for p in self.pieces)
+        volume = None if heights is None else int(np.clip(heights, 0, None).sum())
+        area = float(size[0] * size[1])
+        touching = (volume is not None and volume > biggest) or area > 1.5 * self.library.max_extent * 2
+        kind = "touching_blocks" if touching else "unknown_object"
+        what = ("blocks that touch (or an unknown object)" if touching else "an unknown object")
+        return PerceptionIssue(kind, f"view {geom.view.name!r}: {what} at ({centre[0]:.3f}, "
+                               f"{centre[1]:.3f}): {why}", float(centre[0]), float(centre[1]))
+
+    # -- several views ----------------------------------------------------------------
+
+    def detect(self, views: View | Sequence[View], expected: Iterable[str] | None = None,
+               carve_views: Sequence[View] = ()) -> Detections:
+        """Blocks seen in one or several views, fused, with the issues met.
+
+        `expected` (default: every piece of the set) names the pieces that should be on
+        the table; the ones not found are reported as `missing_piece`. `carve_views`
+        (tilted views) are not searched for blocks; they only say which cubes of an
+        ambiguous orientation are empty space.
+        """
+        t0 = time.perf_counter()
+        if isinstance(views, View):
+            views = [views]
+        if not views:
+            raise PerceptionError("depth detector: no views given")
+        found: list[_ViewBlock] = []
+        issues: list[PerceptionIssue] = []
+        geoms = []
+        for view in views:
+            b, i, g = self._analyse(view)
+            found += b
+            issues += i
+            geoms.append(g)
+        for view in carve_views:
+            geoms.append(depth_geometry(view, self.config.heightmap))
+        blocks = self._fuse(found, geoms)
+        blocks, dup = self._check_duplicates(blocks)
+        issues = self._drop_explained(issues, blocks) + dup
+        names = self.pieces.names if expected is None else tuple(expected)
+        have = {b.piece for b in blocks}
+        for name in names:
+            if name not in have:
+                issues.append(PerceptionIssue("missing_piece", f"piece {name!r} was not found on the table"))
+        return Detections(tuple(blocks), tuple(issues), time.perf_counter() - t0)
+
+    def _fuse(self, found: list[_ViewBlock], geoms) -> list[BlockDetection]:
+        u = self.config.unit
+        clusters: list[list[_ViewBlock]] = []
+        for b in sorted(found, key=lambda b: -b.edge_points):
+            for c in clusters:
+                if math.hypot(c[0].x - b.x, c[0].y - b.y) < self.config.fuse_distance * u:
+                    c.append(b)
+                    break
+            else:
+                clusters.append([b])
+        return [self._fuse_cluster(c, geoms) for c in clusters]
+
+    def _fuse_cluster(self, cluster: list[_ViewBlock], geoms) -> BlockDetection:
+        u = self.config.unit
+        # Candidate classes: those every view allows (intersection), else the union.
+        keys = [{(t.piece.name, t.label) for t in b.templates} for b in cluster]
+        ref = cluster[0]
+        common = set.intersection(*keys)
+        # The pose is physical; align every view's yaw to the reference candidate.
+        cand = [t for t in ref.templates if (t.piece.name, t.label) in common] or list(ref.templates)
+        xs, infos = [], []
+        t_ref = cand[0]
+        for b in cluster:
+            y = None
+            for t in b.templates:
+                if t.piece is t_ref.piece or t.piece.name == t_ref.piece.name:
+                    y = align_yaw(t.piece, t.label, b.yaw, t_ref.label, ref.yaw)
+                    if y is not None:
+                        break
+            if y is None:
+                # Same footprint, other class: keep the position, not the yaw.
+                continue
+            xs.append(np.array([b.x, b.y, y]))
+            try:
+                infos.append(np.linalg.inv(b.cov))
+            except np.linalg.LinAlgError:
+                infos.append(np.eye(3))
+        info = sum(infos)
+        mean = np.linalg.solve(info, sum(I @ v for I, v in zip(infos, xs)))
+        cov = np.linalg.inv(info)
+        x, y, yaw = (float(v) for v in mean)
+        # Several classes still possible: ask every view whether it saw through a cube.
+        if len(cand) > 1:
+            cand = self._carve_candidates(cand, x, y, yaw, geoms)
+        t = cand[0]
+        label, yaw_w = wrap_pose(t.piece, t.label, yaw)
+        alternatives = tuple((c.piece.name, wrap_pose(c.piece, c.label, yaw)[0]) for c in cand[1:])
+        colors = [b.color_piece for b in cluster if b.color_piece is not None]
+        color_piece = max(set(colors), key=colors.count) if colors else None
+        return BlockDetection(
+            piece=t.piece.name, label=label, x=x, y=y, yaw=yaw_w,
+            confidence=float(max(b.confidence for b in cluster)),
+            ambiguous=len(cand) > 1, alternatives=alternatives,
+            position_sigma=float(math.sqrt(max(cov[0, 0], cov[1, 1]))),
+            yaw_sigma=float(math.sqrt(cov[2, 2])),
+            edge_points=int(sum(b.edge_points for b in cluster)), views=len(cluster),
+            color_piece=color_piece)
+
+    def _carve_candidates(self, cand: list[Template], x: float, y: float, yaw: float, geoms) -> list[Template]:
+        """The candidates no view contradicts by seeing through one of their cubes."""
+        u = self.config.unit
+        c, s = math.cos(yaw), math.sin(yaw)
+        R = np.array([[c, -s], [s, c]])
+        scores = []
+        for t in cand:
+            n = np.array(t.heights.shape, dtype=float)
+
+            def to_T(q, n=n):
+                xy = np.array([x, y]) + ((q[:, :2] - n / 2.0) * u) @ R.T
+                return np.column_stack([xy, q[:, 2] * u])
+
+            votes = cell_free_votes(t.cells, to_T, geoms, u,
+                                    noise_per_m2=self.config.heightmap.noise_per_m2)
+            scores.append(int(votes.sum()))
+        order = np.argsort(scores)
+        best = scores[order[0]]
+        # Decided only when the others are clearly contradicted (a few votes are noise).
+        keep = [t for t, sc in zip(cand, scores) if sc - best < 4]
+        return keep
+
+    def _check_duplicates(self, blocks: list[BlockDetection]):
+        issues = []
+        by_piece: dict[str, list[BlockDetection]] = {}
+        for b in blocks:
+            by_piece.setdefault(b.piece, []).append(b)
+        for name, bs in by_piece.items():
+            if len(bs) > 1:
+                where = ", ".join(f"({b.x:.3f}, {b.y:.3f})" for b in bs)
+                issues.append(PerceptionIssue("duplicate_piece", f"piece {name!r} seen {len(bs)} times: {where}",
+                                              bs[0].x, bs[0].y))
+        return blocks, issues
+
+    def _drop_explained(self, issues: list[PerceptionIssue], blocks: list[BlockDetection]) -> list[PerceptionIssue]:
+        """A block truncated in one view but seen whole in another is no issue."""
+        u = self.config.unit
+        out = []
+        for i in issues:
+            if i.kind == "truncated" and any(math.hypot(b.x - i.x, b.y - i.y) < 2.5 * u for b in blocks):
+                continue
+            out.append(i)
+        # The same problem seen in several views is one issue.
+        merged: list[PerceptionIssue] = []
+        for i in out:
+            if any(j.kind == i.kind and math.hypot(j.x - i.x, j.y - i.y) < 1.5 * u for j in merged):
+                continue
+            merged.append(i)
+        return merged

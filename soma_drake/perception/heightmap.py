@@ -1,0 +1,300 @@
+"""Depth image -> filtered points above the table -> heightmap -> block segments (§4.2).
+
+The steps of the paper's depth pipeline that do not depend on the piece models:
+  1. height of every pixel's point above the table plane (one multiply-add per pixel,
+     using the camera pose from forward kinematics);
+  2. spike and flying-pixel removal in image space: a pixel is dropped when its depth
+     is not supported by its 8 neighbours (nearer than all of them, farther than all,
+     or strictly between a nearer and a farther one by more than the noise allows) --
+     the "k-nearest-neighbour filter in depth space", done with OpenCV min/max filters
+     so that it costs a few milliseconds for a 640 x 480 view;
+  3. a 2D occupancy heightmap on the table plane, opened (specks) and closed (the holes
+     and occlusion shadows that split one block into several);
+  4. connected components -> the points of each segment.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from soma_drake.perception.camera import CameraIntrinsics, View, normalized_grid
+
+_NEIGHBOURS = np.array([[1, 1, 1], [1, 0, 1], [1, 1, 1]], dtype=np.uint8)
+_CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], dtype=np.uint8)
+
+
+@dataclass(frozen=True)
+class HeightmapConfig:
+    """Parameters of the view-level steps (metres unless said otherwise)."""
+
+    min_height: float = 0.010         # points below this belong to the table
+    noise_per_m2: float = 0.0064      # depth 1-sigma / z^2 of the camera (D405: ~0.0064)
+    spike_tolerance: float = 0.003    # m, added to 3 sigma for the neighbour test
+    grid: float = 0.002               # heightmap cell, m
+    close_gap: float = 0.012          # gaps narrower than this inside one block are closed
+    open_size: float = 0.004          # specks smaller than this are removed
+    min_area: float = 0.00025         # m^2; smaller segments are noise (a unit face is 0.000625)
+
+
+@dataclass
+class ViewGeometry:
+    """A view's depth image turned into heights, filtered validity and ray geometry."""
+
+    view: View
+    depth: np.ndarray          # filtered z-depth (0 = none)
+    height: np.ndarray         # height above the table, NaN where no depth
+    dz: np.ndarray             # per-pixel T-frame z component of the ray (per unit depth)
+    crop: tuple[int, int, int, int]  # (v0, v1, u0, u1) region holding above-table pixels
+    above_v: np.ndarray        # rows of the (filtered) pixels above the table
+    above_u: np.ndarray        # their columns
+
+    def rays(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """(n, 3) T-frame ray directions (C-frame z = 1) through sub-pixel (u, v)."""
+        intr = self.view.intrinsics
+        d_C = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones(len(u))], axis=-1)
+        return d_C @ self.view.X_TC[:3, :3].T
+
+    def points(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """(n, 3) T-frame points of integer pixels (u, v) from the filtered depth."""
+        d = self.depth[v, u].astype(float)
+        return self.view.X_TC[:3, 3] + d[:, None] * self.rays(u.astype(float), v.astype(float))
+
+    def on_plane(self, u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """(n, 2) table xy where the rays through (u, v) cross the planes at heights z."""
+        r = self.rays(u, v)
+        p = self.view.X_TC[:3, 3]
+        t = (z - p[2]) / r[:, 2]
+        return p[:2] + t[:, None] * r[:, :2]
+
+
+def depth_geometry(view: View, config: HeightmapConfig) -> ViewGeometry:
+    """Heights above the table and spike-filtered depth of one view."""
+    intr = view.intrinsics
+    depth = view.depth
+    xn, yn = normalized_grid(intr)
+    R = view.X_TC[:3, :3].astype(np.float32)
+    pz = np.float32(view.X_TC[2, 3])
+    dz = (R[2, 0] * xn[None, :] + R[2, 1] * yn[:, None] + R[2, 2]).astype(np.float32)
+    height = pz + depth * dz
+    height[depth <= 0] = np.nan
+    v, u = np.nonzero(height > config.min_height)
+    H, W = depth.shape
+    if len(v) == 0:
+        return ViewGeometry(view, depth, height, dz, (0, 0, 0, 0), v, u)
+    v0, v1 = max(int(v.min()) - 3, 0), min(int(v.max()) + 4, H)
+    u0, u1 = max(int(u.min()) - 3, 0), min(int(u.max()) + 4, W)
+    # Spikes and flying pixels matter only where they rise above the table.
+    nmin, nmax = neighbour_range(depth[v0:v1, u0:u1])
+    vc, uc = v - v0, u - u0
+    bad = unsupported(depth[v, u], nmin[vc, uc], nmax[vc, uc], config)
+    if bad.any():
+        depth = depth.copy()
+        depth[v[bad], u[bad]] = 0.0
+        height[v[bad], u[bad]] = np.nan
+        v, u = v[~bad], u[~bad]
+    return ViewGeometry(view, depth, height, dz, (v0, v1, u0, u1), v, u)
+
+
+def neighbour_range(depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel, the smallest and largest valid depth among its 8 neighbours."""
+    far = np.where(depth > 0, depth, np.float32(100.0))
+    nmin = cv2.erode(far, _NEIGHBOURS, borderType=cv2.BORDER_REPLICATE)
+    nmax = cv2.dilate(depth, _NEIGHBOURS, borderType=cv2.BORDER_REPLICATE)
+    return nmin, nmax
+
+
+def unsupported(d: np.ndarray, nmin: np.ndarray, nmax: np.ndarray, config: HeightmapConfig) -> np.ndarray:
+    """True where depth d is nearer than all its neighbours, farther than all, or strictly
+    between a nearer and a farther one, by more than the noise allows."""
+    tau = np.float32(config.spike_tolerance) + np.float32(3.0 * config.noise_per_m2) * d * d
+    spike = (d < nmin - tau) | ((d > nmax + tau) & (nmax > 0))
+    flying = (d - nmin > tau) & (nmax - d > tau)
+    return (d > 0) & (spike | flying)
+
+
+def remove_spikes(depth: np.ndarray, config: HeightmapConfig) -> np.ndarray:
+    """Mask of pixels whose depth its 8 neighbours do not support (spikes, flying pixels)."""
+    nmin, nmax = neighbour_range(depth)
+    return unsupported(depth, nmin, nmax, config)
+
+
+@dataclass
+class Segment:
+    """The pixels and points of one connected region above the table in one view."""
+
+    index: int
+    u: np.ndarray
+    v: np.ndarray
+    points: np.ndarray         # (n, 3) in T
+    truncated: bool            # touches the image border
+    occluded: bool = False     # borders, in the image, a nearer object of another segment
+
+
+@dataclass
+class Heightmap:
+    """Occupancy grid of the points above the table and its segments."""
+
+    origin: np.ndarray         # xy of grid cell (0, 0)'s corner
+    grid: float
+    labels: np.ndarray         # (rows, cols) int32, 0 = free, k = segment k
+    segments: list[Segment]
+
+    def segment_at(self, xy: np.ndarray) -> np.ndarray:
+        """Segment index (0 = none) of table points xy (n, 2)."""
+        ij = np.floor((xy - self.origin) / self.grid).astype(np.int64)
+        rows, cols = self.labels.shape
+        ok = (ij[:, 0] >= 0) & (ij[:, 0] < cols) & (ij[:, 1] >= 0) & (ij[:, 1] < rows)
+        out = np.zeros(len(xy), dtype=np.int32)
+        out[ok] = self.labels[ij[ok, 1], ij[ok, 0]]
+        return out
+
+
+def build_heightmap(geom: ViewGeometry, config: HeightmapConfig) -> Heightmap:
+    """Segments the points above the table into connected regions on the table plane."""
+    v, u = geom.above_v, geom.above_u
+    if len(u) == 0:
+        return Heightmap(np.zeros(2), config.grid, np.zeros((1, 1), np.int32), [])
+    pts = geom.points(u, v)
+    margin = config.close_gap * 2
+    origin = pts[:, :2].min(axis=0) - margin
+    ij = np.floor((pts[:, :2] - origin) / config.grid).astype(np.int64)
+    cols, rows = ij.max(axis=0) + int(np.ceil(margin / config.grid)) + 1
+    occ = np.zeros((rows, cols), dtype=np.uint8)
+    occ[ij[:, 1], ij[:, 0]] = 1
+    # Odd kernels: an even one shifts the region by a cell between erosion and dilation.
+    k_open = 2 * int(round(config.open_size / config.grid / 2)) + 1
+    k_close = 2 * int(round(config.close_gap / config.grid / 2)) + 1
+    occ = cv2.morphologyEx(occ, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k_close, k_close)))
+    occ = cv2.morphologyEx(occ, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k_open, k_open)))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(occ, connectivity=8)
+    min_cells = config.min_area / config.grid ** 2
+    keep = np.zeros(n, dtype=np.int32)
+    k = 0
+    for c in range(1, n):
+        if stats[c, cv2.CC_STAT_AREA] >= min_cells:
+            k += 1
+            keep[c] = k
+    labels = keep[labels]
+    seg_of_point = labels[ij[:, 1], ij[:, 0]]
+    H, W = geom.depth.shape
+    occluded = _occluded_segments(geom, u, v, seg_of_point, k)
+    order = np.argsort(seg_of_point, kind="stable")
+    bounds = np.searchsorted(seg_of_point[order], np.arange(k + 2))
+    segments = []
+    for s in range(1, k + 1):
+        idx = order[bounds[s]:bounds[s + 1]]
+        if len(idx) == 0:
+            continue
+        us, vs = u[idx], v[idx]
+        truncated = bool((us.min() <= 0) or (vs.min() <= 0) or (us.max() >= W - 1) or (vs.max() >= H - 1))
+        segments.append(Segment(s, us, vs, pts[idx], truncated, bool(occluded[s])))
+    return Heightmap(origin, config.grid, labels, segments)
+
+
+def _occluded_segments(geom: ViewGeometry, u: np.ndarray, v: np.ndarray, seg: np.ndarray, k: int,
+                       step: float = 0.005) -> np.ndarray:
+    """(k + 1,) flags: segment s has an image neighbour of another segment that is
+    nearer to the camera by more than `step` (part of s may be hidden behind it)."""
+    v0, v1, u0, u1 = geom.crop
+    ids = np.zeros((v1 - v0, u1 - u0), dtype=np.int32)
+    ids[v - v0, u - u0] = seg
+    d = geom.depth[v0:v1, u0:u1]
+    flags = np.zeros(k + 1, dtype=bool)
+    for a, b, da, db in ((ids[:, :-1], ids[:, 1:], d[:, :-1], d[:, 1:]),
+                         (ids[:-1, :], ids[1:, :], d[:-1, :], d[1:, :])):
+        diff = (a != b) & (a > 0) & (b > 0)
+        if not diff.any():
+            continue
+        ia, ib, za, zb = a[diff], b[diff], da[diff], db[diff]
+        flags[ia[zb < za - step]] = True
+        flags[ib[za < zb - step]] = True
+    flags[0] = False
+    return flags
+
+
+@dataclass
+class EdgePoints:
+    """Sub-pixel outline points of the top faces of a view, in T (see `top_face_edges`)."""
+
+    xy: np.ndarray        # (n, 2)
+    level: np.ndarray     # (n,) top-face height level in cells
+    normal: np.ndarray    # (n, 2) outward direction (from the face towards the drop)
+    segment: np.ndarray   # (n,) heightmap segment index
+
+
+def top_face_edges(geom: ViewGeometry, hm: Heightmap, unit: float, config: HeightmapConfig,
+                   drop: float = 0.3, max_side_px: float = 0.3) -> EdgePoints:
+    """Where a top face at level k ends above something lower (a drop edge).
+
+    For a top-face pixel p (height within the noise of k * unit) whose 4-neighbour q is
+    lower by more than `drop` * unit (or missing, with the next pixel lower), the edge
+    lies between the two rays; its point is where the ray through the sub-pixel
+    midpoint of p and q crosses the plane z = k * unit. The depth noise only enters
+    through the classification, so the outline is as sharp as the pixel grid.
+    """
+    v0, v1, u0, u1 = geom.crop
+    empty = EdgePoints(np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0, np.int32))
+    if v1 - v0 < 5 or u1 - u0 < 5:
+        return empty
+    h = geom.height[v0:v1, u0:u1]
+    d = geom.depth[v0:v1, u0:u1]
+    av, au = geom.above_v - v0, geom.above_u - u0
+    ha, da = h[av, au], d[av, au]
+    la = np.rint(ha / unit)
+    tol = np.float32(0.002) + np.float32(3.0 * config.noise_per_m2) * da * da
+    is_top = (la >= 1) & (np.abs(ha - la * unit) < np.minimum(tol, np.float32(0.3 * unit)))
+    top8 = np.zeros(h.shape, dtype=np.uint8)
+    top8[av[is_top], au[is_top]] = 1
+    level = np.zeros(h.shape, dtype=np.float32)
+    level[av, au] = la
+    # Only pixels on the border of the top faces can start an edge.
+    border = (top8 > 0) & (cv2.erode(top8, _CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=0) == 0)
+    py, px = np.nonzero(border[2:-2, 2:-2])
+    py += 2
+    px += 2
+    if len(py) == 0:
+        return empty
+    hh = h
+    valid = d > 0
+    lv = level[py, px]
+    lim = (lv - drop) * unit
+    out_uv, out_mid, out_lvl = [], [], []
+    for du, dv in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        qy, qx = py + dv, px + du
+        q2y, q2x = py + 2 * dv, px + 2 * du
+        q_valid = valid[qy, qx]
+        q_low = q_valid & (hh[qy, qx] < lim)
+        q_miss = ~q_valid & valid[q2y, q2x] & (hh[q2y, q2x] < lim)
+        for cond, frac in ((q_low, 0.5), (q_miss, 1.0)):
+            k = np.flatnonzero(cond)
+            if len(k) == 0:
+                continue
+            pu = px[k] + u0
+            pv = py[k] + v0
+            out_uv.append(np.stack([pu, pv], axis=1))
+            out_mid.append(np.stack([pu + frac * du, pv + frac * dv], axis=1).astype(float))
+            out_lvl.append(lv[k])
+    if not out_uv:
+        return empty
+    uv = np.concatenate(out_uv)
+    mid = np.concatenate(out_mid)
+    lvl = np.concatenate(out_lvl).astype(np.int64)
+    z = lvl * unit
+    xy = geom.on_plane(mid[:, 0], mid[:, 1], z)
+    p_xy = geom.on_plane(uv[:, 0].astype(float), uv[:, 1].astype(float), z)
+    n = xy - p_xy
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    # Keep sharp edges only: where the side face below the edge is hidden from the
+    # camera (or seen so edge-on that it covers under `max_side_px` pixels). Where the
+    # side face is visible, its upper pixels pass for the top face within the noise
+    # and would pull the outline outwards.
+    cam = geom.view.X_TC[:3, 3]
+    facing = -np.einsum("nk,nk->n", n, xy - cam[:2])
+    z_cam = np.maximum(cam[2] - z, 1e-3)
+    side_px = geom.view.intrinsics.fx * unit * np.maximum(facing, 0.0) / z_cam ** 2
+    sharp = side_px < max_side_px
+    seg = hm.segment_at(p_xy)
+    return EdgePoints(xy[sharp], lvl[sharp], n[sharp], seg[sharp])

@@ -1,0 +1,69 @@
+"""The observation sequences of the paper's §4.2: overview, close-ups, target views.
+
+`capture(name, X_TC) -> View` is whatever puts the wrist camera at X_TC and returns its
+images: the arm and the real camera on hardware, a render in simulation. The sequences
+here decide where to look and fuse what they see.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from soma_drake.perception.camera import View
+from soma_drake.perception.depth_detector import DepthBlockDetector
+from soma_drake.perception.results import Detections, TargetObservation
+from soma_drake.perception.target_shape import TargetDetectorConfig, detect_target_shape
+from soma_drake.perception.views import closeup_poses, overview_pose, target_poses
+
+Capture = Callable[[str, np.ndarray], View]
+
+
+@dataclass
+class BlockSurvey:
+    """What `survey_blocks` saw: the fused detections and the per-view timings."""
+
+    detections: Detections
+    overview: Detections
+    views: list[View] = field(default_factory=list)
+    view_times: list[float] = field(default_factory=list)   # s, one detection per view
+
+
+def survey_blocks(capture: Capture, detector: DepthBlockDetector, *,
+                  overview_X_TC: np.ndarray | None = None, closeup_height: float = 0.25,
+                  tilt: float = math.radians(35), expected=None) -> BlockSurvey:
+    """Overview -> a close-up above every block (and every issue with a position) ->
+    tilted views around ambiguous blocks -> one fused estimate from the close-ups."""
+    X0 = overview_pose() if overview_X_TC is None else overview_X_TC
+    ov = capture("overview", X0)
+    overview = detector.detect(ov, expected=expected)
+    times = [overview.time_s]
+    detect_views, carve_views = [], []
+    for name, X in closeup_poses(overview, height=closeup_height, tilt=tilt):
+        v = capture(name, X)
+        if "_side" in name:
+            carve_views.append(v)
+        else:
+            t0 = time.perf_counter()
+            detector.detect(v, expected=())
+            times.append(time.perf_counter() - t0)
+            detect_views.append(v)
+    if not detect_views:
+        return BlockSurvey(overview, overview, [ov], times)
+    fused = detector.detect(detect_views, expected=expected, carve_views=carve_views)
+    return BlockSurvey(fused, overview, [ov] + detect_views + carve_views, times)
+
+
+def survey_target(capture: Capture, centre: Sequence[float], pieces, *, height: float = 0.30,
+                  config: TargetDetectorConfig | None = None, name: str = "observed") -> TargetObservation:
+    """A first top view finds the example assembly near `centre`; a top view centred on
+    it and tilted views along its axes then give its cells."""
+    first = detect_target_shape([capture("target_find", target_poses(centre, height=height)[0][1])],
+                                pieces, config, name)
+    # Centred on the assembly now: a top view, then the tilted ones along its axes.
+    views = [capture(n, X) for n, X in target_poses((first.x, first.y), first.yaw, height=height)]
+    return detect_target_shape(views, pieces, config, name)

@@ -1,0 +1,289 @@
+"""RGB block detection for the ceiling camera (paper §4.1).
+
+Colour segmentation -> connected regions per block colour -> type by colour ->
+rotated bounding box -> orientation from the top-view silhouette -> sub-millimetre
+pose by fitting the silhouette of the known block.
+
+Seen from a camera above the table, the silhouette of a block is bounded by its top
+edges on the sides facing away from the camera (their side faces are hidden) and by
+its bottom edges on the sides facing it (the side face shows). The fit intersects the
+ray of each outline pixel with the plane of the edge it belongs to, so perspective --
+a 75 mm tall block far from the image centre looks ~25 mm longer -- does not bias the
+pose. The orientation is the stable orientation class whose silhouette fits best;
+classes whose silhouettes a top view cannot separate are reported as ambiguous.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from soma_drake.core.pieces import DEFAULT_UNIT, SOMA, PieceSet
+from soma_drake.core.poses import block_pose
+from soma_drake.perception.camera import project
+from soma_drake.errors import PerceptionError
+from soma_drake.perception.camera import View
+from soma_drake.perception.color_segmentation import BACKGROUND, UNKNOWN, LabColorSegmenter, Segmenter
+from soma_drake.perception.depth_detector import wrap_pose
+from soma_drake.perception.refine import fit_planar_pose
+from soma_drake.perception.results import BlockDetection, Detections, PerceptionIssue
+from soma_drake.perception.templates import DropEdges, Template, drop_edges, template_library
+
+log = logging.getLogger(__name__)
+
+QUARTER = math.pi / 2
+DEBUG_DUMP = False
+_CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], dtype=np.uint8)
+
+
+@dataclass(frozen=True)
+class RgbDetectorConfig:
+    """Parameters of the ceiling-camera detector."""
+
+    unit: float = DEFAULT_UNIT
+    min_area_px: int = 150            # smaller colour regions are noise
+    merge_px: int = 15                # same-colour regions this close are one block
+    gates: tuple[float, ...] = (0.012, 0.006, 0.003, 0.0015, 0.001, 0.001)
+    ambiguity_margin: float = 0.02    # silhouette overlaps this close are a tie
+    min_iou: float = 0.85             # a worse best overlap is no block of that colour
+    max_candidates: int = 4           # orientations given the full fit
+    min_coverage: float = 0.5         # of the visible model outline
+
+
+@dataclass
+class _Outline:
+    xy: np.ndarray       # (n, L, 2): ray crossing the planes z = 0, u, 2u, ...
+    normal: np.ndarray   # (n, 2) outward direction
+    count: int
+
+
+def _outline_edges(heights: np.ndarray, unit: float) -> DropEdges:
+    """The outer outline of a height array (edges dropping to the table)."""
+    e = drop_edges(heights, unit)
+    keep = e.lower == 0
+    return DropEdges(e.mid[keep], e.normal[keep], e.half[keep], e.level[keep], e.lower[keep])
+
+
+class RgbBlockDetector:
+    """Detects blocks in a colour image from a camera looking down at the table."""
+
+    def __init__(self, pieces: PieceSet = SOMA, segmenter: Segmenter | None = None,
+                 config: RgbDetectorConfig | None = None):
+        self.pieces = pieces
+        self.segmenter = segmenter or LabColorSegmenter.from_pieces(pieces)
+        self.config = config or RgbDetectorConfig()
+        lib = template_library(pieces)
+        self._templates = {p.name: [t for t in lib.templates if t.piece.name == p.name and t.stable]
+                           for p in pieces}
+        self._outlines = {(t.piece.name, t.label): _outline_edges(t.heights, self.config.unit)
+                          for ts in self._templates.values() for t in ts}
+        self.max_level = max(int(t.heights.max()) for ts in self._templates.values() for t in ts)
+
+    def detect(self, view: View, expected=None) -> Detections:
+        """Blocks in one colour view (the ceiling camera), with issues."""
+        t0 = time.perf_counter()
+        if view.rgb is None:
+            raise PerceptionError(f"view {view.name!r}: the RGB detector needs a colour image")
+        cfg = self.config
+        classes = self.segmenter.segment(view.rgb)
+        names = tuple(self.segmenter.names)
+        background = classes == BACKGROUND
+        blocks, issues = [], []
+        H, W = classes.shape
+        for k, name in enumerate(names):
+            if name not in self.pieces:
+                continue
+            mask = (classes == k).astype(np.uint8)
+            if mask.sum() < cfg.min_area_px:
+                continue
+            mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, _CROSS)
+            # The dark side face of a step splits one block's colour into pieces:
+            # regions of one colour closer than `merge_px` are one block.
+            grown = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (cfg.merge_px, cfg.merge_px)))
+            n, lab, stats, _ = cv2.connectedComponentsWithStats(grown, connectivity=8)
+            lab = np.where(mask > 0, lab, 0)
+            areas = np.bincount(lab.ravel(), minlength=n)
+            comps = [c for c in range(1, n) if areas[c] >= cfg.min_area_px]
+            for c in comps:
+                x0, y0, w, h = stats[c, :4]
+                if x0 <= 0 or y0 <= 0 or x0 + w >= W or y0 + h >= H:
+                    issues.append(PerceptionIssue("truncated", f"view {view.name!r}: a {name} block at the "
+                                                  f"image border is partly out of view"))
+                    continue
+                sub = (slice(max(y0 - 2, 0), min(y0 + h + 2, H)), slice(max(x0 - 2, 0), min(x0 + w + 2, W)))
+                comp = (lab[sub] == c)
+                near = cv2.dilate(comp.astype(np.uint8), cv2.getStructuringElement(
+                    cv2.MORPH_ELLIPSE, (cfg.merge_px, cfg.merge_px))) > 0
+                # The block's whole silhouette: its colour and its shadowed faces.
+                full = near & ((classes[sub] == k) | (classes[sub] == UNKNOWN))
+                full = cv2.morphologyEx(full.astype(np.uint8), cv2.MORPH_CLOSE, _CROSS) > 0
+                det = self._component(view, name, comp, background[sub], (sub[1].start, sub[0].start), full)
+                if isinstance(det, PerceptionIssue):
+                    issues.append(det)
+                else:
+                    blocks.append(det)
+        by_piece: dict[str, list[BlockDetection]] = {}
+        for b in blocks:
+            by_piece.setdefault(b.piece, []).append(b)
+        for name, bs in by_piece.items():
+            if len(bs) > 1:
+                issues.append(PerceptionIssue("duplicate_piece", f"view {view.name!r}: {len(bs)} regions have "
+                                              f"the colour of piece {name!r}", bs[0].x, bs[0].y))
+        want = self.pieces.names if expected is None else tuple(expected)
+        for name in want:
+            if name not in by_piece:
+                issues.append(PerceptionIssue("missing_piece", f"view {view.name!r}: no {name} block (its colour) found"))
+        return Detections(tuple(blocks), tuple(issues), time.perf_counter() - t0)
+
+    def _outline(self, view: View, comp: np.ndarray, background: np.ndarray, offset) -> _Outline:
+        """Sub-pixel outline points where the block's region meets the table."""
+        u0, v0 = offset
+        inner = comp & (cv2.erode(comp.astype(np.uint8), _CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=0) == 0)
+        py, px = np.nonzero(inner)
+        Hc, Wc = comp.shape
+        mids, norms = [], []
+        for du, dv in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            qy, qx = py + dv, px + du
+            ok = (qy >= 0) & (qy < Hc) & (qx >= 0) & (qx < Wc)
+            ok[ok] &= background[qy[ok], qx[ok]]
+            mids.append(np.stack([px[ok] + 0.5 * du + u0, py[ok] + 0.5 * dv + v0], axis=1).astype(float))
+            norms.append(np.tile([du, dv], (int(ok.sum()), 1)))
+        mid = np.concatenate(mids)
+        dirs = np.concatenate(norms).astype(float)
+        intr = view.intrinsics
+        R = view.X_TC[:3, :3]
+        d_C = np.column_stack([(mid[:, 0] - intr.cx) / intr.fx, (mid[:, 1] - intr.cy) / intr.fy, np.ones(len(mid))])
+        rays = d_C @ R.T
+        p = view.X_TC[:3, 3]
+        levels = np.arange(self.max_level + 1) * self.config.unit
+        t = (levels[None, :] - p[2]) / rays[:, 2:3]                    # (n, L)
+        xy = p[None, None, :2] + t[:, :, None] * rays[:, None, :2]      # (n, L, 2)
+        # Outward normal in T: the image step direction mapped onto the table plane.
+        d2_C = np.column_stack([(mid[:, 0] + dirs[:, 0] - intr.cx) / intr.fx,
+                                (mid[:, 1] + dirs[:, 1] - intr.cy) / intr.fy, np.ones(len(mid))])
+        r2 = d2_C @ R.T
+        t2 = (0.0 - p[2]) / r2[:, 2]
+        n = (p[None, :2] + t2[:, None] * r2[:, :2]) - xy[:, 0, :]
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        return _Outline(xy, n, len(mid))
+
+    def _project_silhouette(self, view: View, t: Template, pose, offset, shape) -> np.ndarray:
+        """(h, w) uint8 mask of the block at pose (x, y, yaw) projected into the crop."""
+        u = self.config.unit
+        X = block_pose(t.piece, t.label, pose[0], pose[1], pose[2], u)
+        corners = np.array([(a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1)], dtype=float)
+        pts = ((t.piece.cells_array[:, None, :] + corners[None]) * u).reshape(-1, 3)
+        p_T = pts @ X[:3, :3].T + X[:3, 3]
+        uu, vv, _ = project(view.intrinsics, view.X_TC, p_T)
+        uv = np.stack([uu - offset[0], vv - offset[1]], axis=1).reshape(len(t.piece.cells), 8, 2)
+        # Supersampled 4 x 4 so that a pixel counts when its centre is covered, as in
+        # the camera (a plain fill takes every pixel the outline touches).
+        big = np.zeros((shape[0] * 4, shape[1] * 4), dtype=np.uint8)
+        for cube in uv:
+            hull = cv2.convexHull(np.round((cube * 4 + 1.5) * 4).astype(np.int32))
+            cv2.fillConvexPoly(big, hull, 255, lineType=cv2.LINE_8, shift=2)
+        small = cv2.resize(big, (shape[1], shape[0]), interpolation=cv2.INTER_AREA)
+        return (small >= 128).astype(np.uint8)
+
+    def _silhouette_iou(self, view: View, t: Template, pose, full: np.ndarray, offset) -> float:
+        """Overlap of the observed silhouette with the block's projected at `pose`."""
+        pred = self._project_silhouette(view, t, pose, offset, full.shape) > 0
+        inter = np.count_nonzero(pred & full)
+        union = np.count_nonzero(pred | full)
+        return inter / max(union, 1)
+
+    def _centre_silhouette(self, view: View, t: Template, centre, yaw, c_obs, offset, shape):
+        """(x, y, yaw) moving the projected silhouette's centroid onto `c_obs` (pixels)."""
+        x, y = float(centre[0]), float(centre[1])
+        intr = view.intrinsics
+        scale = max(view.X_TC[2, 3] - self.config.unit, 0.05) / intr.fx   # m per pixel
+        R = view.X_TC[:3, :3]
+        for _ in range(3):
+            pred = self._project_silhouette(view, t, (x, y, yaw), offset, shape)
+            ys, xs = np.nonzero(pred)
+            if len(xs) == 0:
+                break
+            d_uv = c_obs - np.array([xs.mean(), ys.mean()])
+            d_T = R @ np.array([d_uv[0], d_uv[1], 0.0]) * scale
+            x, y = x + d_T[0], y + d_T[1]
+            if np.hypot(*d_uv) < 0.3:
+                break
+        return (x, y, yaw)
+
+    def _component(self, view: View, name: str, comp: np.ndarray, background: np.ndarray, offset,
+                   full: np.ndarray):
+        cfg = self.config
+        u = cfg.unit
+        outline = self._outline(view, full, background, offset)
+        if outline.count < 20:
+            return PerceptionIssue("unknown_object", f"view {view.name!r}: a {name}-coloured region is too small to fit")
+        cam = view.X_TC[:3, 3]
+        pts0 = outline.xy[:, 1, :]        # at one unit up: a coarse footprint
+        rect = cv2.minAreaRect(pts0.astype(np.float32))
+        corners = cv2.boxPoints(rect).astype(float)
+        e = corners[1] - corners[0]
+        yaw0 = math.atan2(e[1], e[0]) % QUARTER
+        centre0 = np.asarray(rect[0], dtype=float)
+
+        def observed_level_for(t: Template):
+            def f(nT, mT):
+                # Hidden side (faces away from the camera): the top edge shows.
+                hidden = np.einsum("mk,mk->m", nT, mT - cam[:2]) > 0
+                edges = self._outlines[(t.piece.name, t.label)]
+                return np.where(hidden, edges.level, 0)
+            return f
+
+        # Coarse: each stable orientation placed so its projected silhouette has the
+        # observed one's centroid; the few that overlap best get the full fit.
+        ys, xs = np.nonzero(full)
+        c_obs = np.array([xs.mean(), ys.mean()])
+        coarse = []
+        for t in self._templates.get(name, []):
+            pose = self._centre_silhouette(view, t, centre0, yaw0, c_obs, offset, full.shape)
+            coarse.append((self._silhouette_iou(view, t, pose, full, offset), t, pose))
+        coarse.sort(key=lambda r: -r[0])
+        results = []
+        for iou0, t, pose in coarse[:cfg.max_candidates]:
+            if iou0 < coarse[0][0] - 0.15:
+                break
+            edges = self._outlines[(t.piece.name, t.label)]
+            fit = fit_planar_pose(edges, outline.xy, None, outline.normal, pose[0], pose[1], pose[2],
+                                  gates=cfg.gates, observed_level=observed_level_for(t))
+            if not fit.ok:
+                continue
+            results.append((self._silhouette_iou(view, t, (fit.x, fit.y, fit.yaw), full, offset), t, fit))
+        if not results:
+            return PerceptionIssue("unknown_object", f"view {view.name!r}: the {name}-coloured region at "
+                                   f"({centre0[0]:.3f}, {centre0[1]:.3f}) fits no orientation of {name}",
+                                   float(centre0[0]), float(centre0[1]))
+        results.sort(key=lambda r: -r[0])
+        log.debug("%s: candidates %s", name, [(r[1].label, round(r[0], 3)) for r in results])
+        score, t, fit = results[0]
+        if log.isEnabledFor(logging.DEBUG) and DEBUG_DUMP:
+            pred = self._project_silhouette(view, t, (fit.x, fit.y, fit.yaw), offset, full.shape)
+            cv2.imwrite(f"/tmp/sil_{name}.png", np.stack([full * 255, pred * 255, comp * 255], axis=-1).astype(np.uint8))
+        if score < cfg.min_iou:
+            return PerceptionIssue("unknown_object", f"view {view.name!r}: the {name}-coloured region at "
+                                   f"({fit.x:.3f}, {fit.y:.3f}) does not look like any orientation of {name} "
+                                   f"(best silhouette overlap {score:.0%}); touching blocks or an unknown object?",
+                                   fit.x, fit.y)
+        if fit.coverage < cfg.min_coverage:
+            return PerceptionIssue("unknown_object", f"view {view.name!r}: the {name}-coloured region at "
+                                   f"({fit.x:.3f}, {fit.y:.3f}) fits {name} poorly (outline coverage "
+                                   f"{fit.coverage:.0%}); touching blocks or an unknown object?", fit.x, fit.y)
+        ties = [r for r in results[1:] if r[0] >= score - cfg.ambiguity_margin]
+        label, yaw = wrap_pose(t.piece, t.label, fit.yaw)
+        alternatives = tuple(dict.fromkeys(
+            (r[1].piece.name, wrap_pose(r[1].piece, r[1].label, r[2].yaw)[0]) for r in ties
+            if wrap_pose(r[1].piece, r[1].label, r[2].yaw)[0] != label))
+        cov = fit.covariance
+        return BlockDetection(
+            piece=name, label=label, x=fit.x, y=fit.y, yaw=yaw,
+            confidence=float(min(1.0, fit.coverage)), ambiguous=bool(alternatives), alternatives=alternatives,
+            position_sigma=float(math.sqrt(max(cov[0, 0], cov[1, 1]))), yaw_sigma=float(math.sqrt(cov[2, 2])),
+            edge_points=fit.inliers, views=1, color_piece=name)

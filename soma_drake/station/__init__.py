@@ -1,0 +1,1 @@
+"""The station: scenario configuration (YAML), the simulated station, drivers."""

@@ -1,0 +1,362 @@
+"""The simulated station: MultibodyPlant + SceneGraph + cameras + sim drivers, one Diagram.
+
+`make_station(scenario, meshcat=None)` builds the Diagram. Its exported ports use the
+names the hardware station shares ("{model}.{signal}"), so everything above the
+station runs unchanged on the robot:
+
+inputs
+  ur5e.position              (6,) joint position command, rad (UR servoJ target)
+  gripper.position           (1,) opening between the pads, m
+  gripper.tilt               (1,) fingertip tilt about y_G, rad (2-DOF gripper only)
+outputs
+  ur5e.position_measured     (6,) rad
+  ur5e.velocity_estimated    (6,) rad/s
+  ur5e.state_estimated       (12,) [q, v]
+  ur5e.position_commanded    (6,) the command as the driver received it
+  ur5e.torque_commanded      (6,) N m, the joint servo's output
+  gripper.state_measured     (2,) [opening m, opening rate m/s]
+  gripper.tilt_state_measured (2,) [tilt rad, tilt rate rad/s] (2-DOF only)
+  gripper.force_measured     (1,) grip force, N (positive when squeezing)
+  {camera}.rgb_image / .depth_image / .label_image   for each camera that renders it
+  {camera}.X_WC              RigidTransform, pose of the camera frame C in W
+                             (C: +z along the optical axis, +x right, +y down)
+  body_poses, query_object, contact_results, plant_state (the last is sim only)
+
+Sim drivers (plain-Python dispatch on the driver config type, §STYLE): the UR5e runs
+inverse dynamics + PD on a controller plant (arm + gripper as one rigid load); the
+gripper joints are position-controlled by the plant's implicit PD actuators, the
+setpoint slewing at the gripper's rated speed and the force limited to max_force.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from pydrake.geometry import Meshcat, SceneGraph
+from pydrake.lcm import DrakeLcm
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.parsing import ModelDirectives, Parser, ProcessModelDirectives
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
+from pydrake.multibody.tree import ModelInstanceIndex, SpatialInertia
+from pydrake.systems.controllers import InverseDynamicsController
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import Demultiplexer, MatrixGain, PassThrough, StateInterpolatorWithDiscreteDerivative
+from pydrake.systems.sensors import ApplyCameraConfig
+from pydrake.visualization import ApplyVisualizationConfig
+
+from soma_drake.core.grippers import GripperConfig
+from soma_drake.core.layout import Layout
+from soma_drake.core.poses import block_pose, placement_pose
+from soma_drake.errors import ConfigError
+from soma_drake.models.blocks import add_blocks
+from soma_drake.models.grippers import TILT_SPEED, add_gripper, finger_joint_names, tilt_joint_names
+from soma_drake.models.paths import MODELS_DIR, PACKAGE_NAME, add_package
+from soma_drake.station.scenario import GripperSimDriver, Scenario, Ur5eSimDriver
+
+log = logging.getLogger(__name__)
+
+ARM = "ur5e"
+GRIPPER = "gripper"
+BUILD_AREA = "build_area"
+
+
+# ---------------------------------------------------------------------------------
+# Plant
+# ---------------------------------------------------------------------------------
+def build_area_pose(scenario: Scenario) -> RigidTransform:
+    """X_TA: the build-area marker's centre frame A in the table frame."""
+    x, y, yaw = scenario.build_area
+    return RigidTransform(RotationMatrix.MakeZRotation(yaw), [x, y, 0.0])
+
+
+def _add_target_model(plant: MultibodyPlant, scenario: Scenario) -> None:
+    """A static mock-up of the assembled target (first solution); target_model is its
+    footprint centre and yaw, as for `Layout`'s target."""
+    from soma_drake.core.solver import solve
+
+    shape = scenario.shape()
+    result = solve(shape, first=True)
+    if not result.solutions:
+        raise ConfigError(f"scenario target_model: shape {shape.name!r} has no solution")
+    x, y, yaw = scenario.target_model
+    X_TS = Layout((), x, y, yaw, scenario.unit).X_TS(shape.extent)
+    blocks = []
+    for placement in result.solutions[0].placements:
+        piece = shape.pieces[placement.piece]
+        blocks.append((piece, X_TS @ placement_pose(piece, placement.label, placement.offset, scenario.unit)))
+    add_blocks(plant, blocks, unit=scenario.unit, fixed=True, name_prefix="target")
+
+
+def add_station_models(plant: MultibodyPlant, scenario: Scenario) -> dict:
+    """Adds directives, gripper, build-area marker and blocks to `plant` (not finalized).
+
+    Returns a dict of the model instances: "ur5e", "gripper", "blocks" (list).
+    """
+    parser = Parser(plant)
+    add_package(parser)
+    ProcessModelDirectives(ModelDirectives(directives=scenario.directives), plant, parser)
+    out: dict = {"blocks": []}
+    if plant.HasModelInstanceNamed(ARM):
+        arm = plant.GetModelInstanceByName(ARM)
+        out[ARM] = arm
+        out[GRIPPER] = add_gripper(plant, scenario.gripper_config(), model_name=GRIPPER,
+                                   parent_frame=plant.GetFrameByName("tool0", arm))
+    (area,) = parser.AddModels(url=f"package://{PACKAGE_NAME}/table/build_area.sdf")
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("centre", area), build_area_pose(scenario))
+    layout = scenario.block_layout()
+    out["blocks"] = add_blocks(
+        plant, [(p, block_pose(p, l, x, y, yaw, scenario.unit)) for p, l, x, y, yaw in layout],
+        unit=scenario.unit)
+    if scenario.target_model:
+        _add_target_model(plant, scenario)
+    return out
+
+
+# ---------------------------------------------------------------------------------
+# Drivers
+# ---------------------------------------------------------------------------------
+class GripperSetpoint(LeafSystem):
+    """Slews the gripper command (opening [, tilt]) at rated speed and maps it to the
+    desired state [q_d, v_d] of the gripper's PD actuators (in actuator order)."""
+
+    def __init__(self, config: GripperConfig, actuator_roles: list[str], period: float,
+                 initial: np.ndarray):
+        super().__init__()
+        self._n_cmd = 2 if config.can_tilt else 1
+        self._rates = np.array([config.max_speed, TILT_SPEED][: self._n_cmd])
+        self._lo = np.array([config.min_opening, -config.tilt_limit][: self._n_cmd])
+        self._hi = np.array([config.max_opening, config.tilt_limit][: self._n_cmd])
+        self._period = period
+        self._roles = actuator_roles  # "finger" or "tilt" per actuator
+        self.DeclareVectorInputPort("position", 1)
+        if config.can_tilt:
+            self.DeclareVectorInputPort("tilt", 1)
+        # state: [setpoint (n_cmd), setpoint rate (n_cmd)]
+        self._state = self.DeclareDiscreteState(np.concatenate([initial[: self._n_cmd], np.zeros(self._n_cmd)]))
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self.DeclareStateOutputPort("setpoint", self._state)
+        self.DeclareVectorOutputPort("desired_state", 2 * len(actuator_roles), self._calc_desired,
+                                     prerequisites_of_calc={self.xd_ticket()})
+
+    def _command(self, context) -> np.ndarray:
+        cmd = [self.get_input_port(0).Eval(context)[0]]
+        if self._n_cmd == 2:
+            cmd.append(self.get_input_port(1).Eval(context)[0])
+        return np.clip(np.array(cmd), self._lo, self._hi)
+
+    def _update(self, context, discrete_state):
+        x = context.get_discrete_state(self._state).get_value()
+        s = x[: self._n_cmd]
+        step = np.clip(self._command(context) - s, -self._rates * self._period, self._rates * self._period)
+        discrete_state.set_value(self._state, np.concatenate([s + step, step / self._period]))
+
+    def _calc_desired(self, context, output):
+        x = context.get_discrete_state(self._state).get_value()
+        s, sd = x[: self._n_cmd], x[self._n_cmd:]
+        q, v = [], []
+        for role in self._roles:
+            if role == "finger":
+                q.append(s[0] / 2)
+                v.append(sd[0] / 2)
+            else:
+                q.append(s[1])
+                v.append(sd[1])
+        output.SetFromVector(np.array(q + v))
+
+
+def _joint_state_gains(plant: MultibodyPlant, names: tuple[str, ...], instance, weights) -> np.ndarray:
+    """The (2, nq + nv) matrix W with W @ x_instance = [sum w_i q_i, sum w_i v_i] over
+    the named joints (x_instance = the model instance's state [q, v])."""
+    nq = plant.num_positions(instance)
+    nv = plant.num_velocities(instance)
+    W = np.zeros((2, nq + nv))
+    q_start = min(plant.get_joint(j).position_start() for j in plant.GetJointIndices(instance)
+                  if plant.get_joint(j).num_positions() > 0)
+    v_start = min(plant.get_joint(j).velocity_start() for j in plant.GetJointIndices(instance)
+                  if plant.get_joint(j).num_velocities() > 0)
+    for name, w in zip(names, weights):
+        joint = plant.GetJointByName(name, instance)
+        W[0, joint.position_start() - q_start] = w
+        W[1, nq + joint.velocity_start() - v_start] = w
+    return W
+
+
+def _apply_ur5e_sim(config: Ur5eSimDriver, name: str, builder: DiagramBuilder,
+                    plant: MultibodyPlant, instances: dict, scenario: Scenario) -> None:
+    arm = plant.GetModelInstanceByName(name)
+    n = plant.num_positions(arm)
+    if n != 6:
+        raise ConfigError(f"model_drivers.{name}: Ur5eSimDriver needs a 6-joint arm, {name!r} has {n}")
+    controller_plant = make_arm_controller_plant(plant, name, instances.get(GRIPPER))
+    controller = builder.AddNamedSystem(f"{name}.controller", InverseDynamicsController(
+        controller_plant, kp=np.asarray(config.kp), ki=np.asarray(config.ki), kd=np.asarray(config.kd),
+        has_reference_acceleration=False))
+    builder.Connect(plant.get_state_output_port(arm), controller.get_input_port_estimated_state())
+    builder.Connect(controller.get_output_port_control(), plant.get_actuation_input_port(arm))
+    command = builder.AddNamedSystem(f"{name}.position_command", PassThrough(n))
+    interpolator = builder.AddNamedSystem(f"{name}.interpolator", StateInterpolatorWithDiscreteDerivative(
+        n, config.control_period, suppress_initial_transient=True))
+    builder.Connect(command.get_output_port(), interpolator.get_input_port())
+    builder.Connect(interpolator.get_output_port(), controller.get_input_port_desired_state())
+    builder.ExportInput(command.get_input_port(), f"{name}.position")
+    builder.ExportOutput(command.get_output_port(), f"{name}.position_commanded")
+    builder.ExportOutput(controller.get_output_port_control(), f"{name}.torque_commanded")
+    demux = builder.AddNamedSystem(f"{name}.state_demux", Demultiplexer([n, n]))
+    builder.Connect(plant.get_state_output_port(arm), demux.get_input_port())
+    builder.ExportOutput(demux.get_output_port(0), f"{name}.position_measured")
+    builder.ExportOutput(demux.get_output_port(1), f"{name}.velocity_estimated")
+    builder.ExportOutput(plant.get_state_output_port(arm), f"{name}.state_estimated")
+
+
+def _apply_gripper_sim(config: GripperSimDriver, name: str, builder: DiagramBuilder,
+                       plant: MultibodyPlant, instances: dict, scenario: Scenario) -> None:
+    gripper = plant.GetModelInstanceByName(name)
+    gcfg = scenario.gripper_config()
+    fingers, tilts = finger_joint_names(gcfg), tilt_joint_names(gcfg)
+    roles = []
+    for index in plant.GetJointActuatorIndices(gripper):
+        joint_name = plant.get_joint_actuator(index).joint().name()
+        roles.append("tilt" if joint_name in tilts else "finger")
+    initial = np.array([gcfg.max_opening, 0.0])
+    setpoint = builder.AddNamedSystem(f"{name}.setpoint", GripperSetpoint(
+        gcfg, roles, config.control_period, initial))
+    builder.Connect(setpoint.GetOutputPort("desired_state"), plant.get_desired_state_input_port(gripper))
+    builder.ExportInput(setpoint.GetInputPort("position"), f"{name}.position")
+    if gcfg.can_tilt:
+        builder.ExportInput(setpoint.GetInputPort("tilt"), f"{name}.tilt")
+    W = _joint_state_gains(plant, fingers, gripper, [1.0, 1.0])
+    width = builder.AddNamedSystem(f"{name}.opening", MatrixGain(W))
+    builder.Connect(plant.get_state_output_port(gripper), width.get_input_port())
+    builder.ExportOutput(width.get_output_port(), f"{name}.state_measured")
+    if gcfg.can_tilt:
+        T = _joint_state_gains(plant, tilts, gripper, [0.5, 0.5])
+        tilt = builder.AddNamedSystem(f"{name}.tilt_mean", MatrixGain(T))
+        builder.Connect(plant.get_state_output_port(gripper), tilt.get_input_port())
+        builder.ExportOutput(tilt.get_output_port(), f"{name}.tilt_state_measured")
+    # Grip force: the mean closing force of the finger actuators (net actuation is in
+    # the instance's actuator order, PD forces included).
+    F = np.array([[-0.5 if role == "finger" else 0.0 for role in roles]])
+    force = builder.AddNamedSystem(f"{name}.force", MatrixGain(F))
+    builder.Connect(plant.get_net_actuation_output_port(gripper), force.get_input_port())
+    builder.ExportOutput(force.get_output_port(), f"{name}.force_measured")
+
+
+#: Driver config type -> function wiring its simulated implementation.
+_SIM_DRIVERS = {
+    Ur5eSimDriver: _apply_ur5e_sim,
+    GripperSimDriver: _apply_gripper_sim,
+}
+
+
+def make_arm_controller_plant(plant: MultibodyPlant, arm_name: str = ARM,
+                              gripper: ModelInstanceIndex | None = None) -> MultibodyPlant:
+    """A continuous plant of the arm alone with the gripper as one rigid load on tool0,
+    for inverse dynamics (the finger motions are negligible at arm scale)."""
+    controller_plant = MultibodyPlant(time_step=0.0)
+    parser = Parser(controller_plant)
+    add_package(parser)
+    (arm,) = parser.AddModels(url=f"package://{PACKAGE_NAME}/ur5e/ur5e.urdf")
+    controller_plant.WeldFrames(controller_plant.world_frame(), controller_plant.GetFrameByName("base", arm),
+                                _arm_base_pose(plant, arm_name))
+    if gripper is not None:
+        context = plant.CreateDefaultContext()
+        tool0 = plant.GetFrameByName("tool0", plant.GetModelInstanceByName(arm_name))
+        M = plant.CalcSpatialInertia(context, tool0, plant.GetBodyIndices(gripper))
+        load = controller_plant.AddRigidBody("gripper_load", arm, SpatialInertia(M.get_mass(), M.get_com(),
+                                                                                   M.get_unit_inertia()))
+        controller_plant.WeldFrames(controller_plant.GetFrameByName("tool0", arm), load.body_frame())
+    controller_plant.Finalize()
+    return controller_plant
+
+
+def _arm_base_pose(plant: MultibodyPlant, arm_name: str) -> RigidTransform:
+    context = plant.CreateDefaultContext()
+    return plant.GetFrameByName("base", plant.GetModelInstanceByName(arm_name)).CalcPoseInWorld(context)
+
+
+# ---------------------------------------------------------------------------------
+# Cameras and visualization
+# ---------------------------------------------------------------------------------
+def _remove_lcm_systems(builder: DiagramBuilder, keep: set) -> None:
+    """Removes LCM image/visualizer publishers a config function just added: the
+    station serves images on ports, and an offline sim publishes nothing."""
+    lcm_types = {"ImageToLcmImageArrayT", "LcmPublisherSystem", "DrakeVisualizer",
+                 "ContactResultsToLcmSystem"}
+    for system in list(builder.GetSystems()):
+        if system.get_name() not in keep and type(system).__name__ in lcm_types:
+            builder.RemoveSystem(system)
+
+
+def _apply_cameras(builder: DiagramBuilder, plant: MultibodyPlant, scene_graph: SceneGraph,
+                   scenario: Scenario, lcm: DrakeLcm) -> None:
+    for name, camera in scenario.cameras.items():
+        before = {s.get_name() for s in builder.GetSystems()}
+        try:
+            ApplyCameraConfig(config=camera, builder=builder, plant=plant, scene_graph=scene_graph, lcm=lcm)
+        except RuntimeError as e:
+            raise ConfigError(f"scenario cameras.{name}: {' '.join(str(e).split())}") from None
+        _remove_lcm_systems(builder, before)
+        sensor = builder.GetSubsystemByName(f"rgbd_sensor_{name}")
+        if camera.rgb:
+            builder.ExportOutput(sensor.color_image_output_port(), f"{name}.rgb_image")
+        if camera.depth:
+            builder.ExportOutput(sensor.depth_image_32F_output_port(), f"{name}.depth_image")
+        if camera.label:
+            builder.ExportOutput(sensor.label_image_output_port(), f"{name}.label_image")
+        builder.ExportOutput(sensor.body_pose_in_world_output_port(), f"{name}.X_WC")
+
+
+# ---------------------------------------------------------------------------------
+# The station
+# ---------------------------------------------------------------------------------
+def make_station(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram:
+    """Builds the simulated station Diagram for `scenario` (see the module docstring)."""
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
+    instances = add_station_models(plant, scenario)
+    plant.Finalize()
+    if ARM in instances:
+        plant.SetDefaultPositions(instances[ARM], np.asarray(scenario.ur5e_initial_q, dtype=float))
+    if GRIPPER in instances:
+        _set_default_gripper(plant, instances[GRIPPER], scenario.gripper_config())
+
+    for name, driver in scenario.model_drivers.items():
+        if not plant.HasModelInstanceNamed(name):
+            raise ConfigError(f"scenario model_drivers.{name}: no model named {name!r} in the station")
+        apply = _SIM_DRIVERS.get(type(driver))
+        if apply is None:
+            raise ConfigError(f"scenario model_drivers.{name}: {type(driver).__name__} has no simulation")
+        apply(driver, name, builder, plant, instances, scenario)
+
+    lcm = DrakeLcm("memq://soma_drake_station")
+    _apply_cameras(builder, plant, scene_graph, scenario, lcm)
+    if meshcat is not None:
+        before = {s.get_name() for s in builder.GetSystems()}
+        ApplyVisualizationConfig(scenario.visualization, builder, plant=plant, scene_graph=scene_graph,
+                                 meshcat=meshcat, lcm=lcm)
+        _remove_lcm_systems(builder, before)
+
+    builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
+    builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
+    builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
+    builder.ExportOutput(plant.get_state_output_port(), "plant_state")
+    diagram = builder.Build()
+    diagram.set_name("soma_station")
+    log.info("station built: %d blocks, gripper %s, cameras %s", len(instances["blocks"]),
+             scenario.gripper, ", ".join(scenario.cameras) or "none")
+    return diagram
+
+
+def _set_default_gripper(plant: MultibodyPlant, gripper, config: GripperConfig) -> None:
+    for name in finger_joint_names(config):
+        plant.GetJointByName(name, gripper).set_default_translation(config.max_opening / 2)
+
+
+def station_plant(station: Diagram) -> MultibodyPlant:
+    """The MultibodyPlant inside a station Diagram."""
+    return station.GetSubsystemByName("plant")
+
+
+__all__ = ["make_station", "make_arm_controller_plant", "station_plant", "build_area_pose",
+           "add_station_models", "GripperSetpoint", "MODELS_DIR"]

@@ -1,0 +1,138 @@
+"""Tests of grasp planning (Algorithm 3): poses, constraints, symmetry, cost, blocking."""
+
+import math
+
+import numpy as np
+import pytest
+
+from soma_drake.core.grasps import DEFAULT_WEIGHTS, CostWeights, MovePlanner, Neighbours, Target
+from soma_drake.core.grippers import ONE_DOF, TWO_DOF, GripperConfig, gripper_config
+from soma_drake.core.layout import BlockPose, random_layout
+from soma_drake.core.pieces import SOMA
+from soma_drake.core.poses import make_transform, placement_pose
+from soma_drake.core.sequences import CellGrid
+from soma_drake.core.shapes import library_shape
+from soma_drake.core.solver import solve
+from soma_drake.errors import ConfigError
+
+CUBE = library_shape("cube")
+SOL = solve(CUBE, first=True).solutions[0]
+
+
+def _pad(g, tilt):
+    c, s = math.cos(tilt), math.sin(tilt)
+    return make_transform(np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]), np.array([g.finger_offset, 0, 0]))
+
+
+@pytest.mark.parametrize("gripper", [TWO_DOF, ONE_DOF], ids=lambda g: g.name)
+@pytest.mark.parametrize("seed", [0, 5])
+def test_grasps_hold_the_block_rigidly_from_pickup_to_release(gripper, seed):
+    lay = random_layout(SOMA, seed)
+    X_TS = lay.X_TS(CUBE.extent)
+    grid = CellGrid(CUBE.extent)
+    mp = MovePlanner(gripper)
+    n = 0
+    for pl in SOL.placements:
+        piece = SOMA[pl.piece]
+        src = lay.block(pl.piece)
+        for c in mp.grasps(piece, src, Target(pl.label, pl.offset, X_TS, grid)):
+            g = c.grasp()
+            n += 1
+            assert pl.label in piece.equivalent_labels(g.target_label)
+            assert np.allclose(g.pickup_X_TG @ _pad(gripper, g.pickup_tilt) @ g.X_PB, src.X_TB(piece))
+            assert np.allclose(g.release_X_TG @ _pad(gripper, g.release_tilt) @ g.X_PB,
+                               X_TS @ placement_pose(piece, g.target_label, pl.offset))
+            assert g.pickup_X_TG[2, 2] == pytest.approx(1.0)  # vertical pickup
+            if gripper.can_tilt:
+                assert g.release_X_TG[2, 2] == pytest.approx(1.0)  # the body stays vertical
+                assert abs(g.pickup_tilt) <= gripper.tilt_limit + 1e-9
+            else:
+                assert g.pickup_tilt == 0 and g.release_tilt == 0
+                assert abs(g.release_X_TG[2, 2]) in (pytest.approx(0.0), pytest.approx(1.0))
+            assert g.release_pitch in (0.0, math.pi / 2, -math.pi / 2)
+            assert gripper.can_grasp(g.width) and g.opening > g.width
+            w = DEFAULT_WEIGHTS
+            assert g.cost == pytest.approx(w.k_width * g.width + w.k_pickup_pitch * abs(g.pickup_tilt)
+                                           + w.k_release_pitch * abs(g.release_pitch) + w.k_yaw * abs(g.dyaw))
+            # Pads on cube centres: the pad centre sits at a cell centre across the closing axis.
+            X_BP = np.linalg.inv(src.X_TB(piece)) @ g.pickup_X_TG @ _pad(gripper, g.pickup_tilt)
+            p = X_BP[:3, 3] / lay.unit
+            axis = int(np.argmax(np.abs(X_BP[:3, 1])))
+            for a in range(3):
+                if a != axis:
+                    assert p[a] - math.floor(p[a]) == pytest.approx(0.5)
+    assert n > 0
+
+
+def test_candidates_are_sorted_and_cover_symmetric_labels():
+    lay = random_layout(SOMA, 2)
+    X_TS = lay.X_TS(CUBE.extent)
+    mp = MovePlanner(TWO_DOF)
+    pl = SOL.placement_of("P")  # P has three labels per orientation class
+    cands = mp.grasps(SOMA["P"], lay.block("P"), Target(pl.label, pl.offset, X_TS, CellGrid(CUBE.extent)))
+    costs = [c.cost for c in cands]
+    assert costs == sorted(costs)
+    assert len({c.item[0] for c in cands}) > 1
+
+
+def test_the_2dof_gripper_turns_blocks_the_1dof_cannot():
+    lay = random_layout(SOMA, 0)
+    X_TS = lay.X_TS(CUBE.extent)
+    grid = CellGrid(CUBE.extent)
+    counts = {}
+    for g in (TWO_DOF, ONE_DOF):
+        mp = MovePlanner(g)
+        counts[g.name] = sum(
+            1 for pl in SOL.placements
+            if mp.grasps(SOMA[pl.piece], lay.block(pl.piece), Target(pl.label, pl.offset, X_TS, grid)))
+    assert counts["2dof"] >= counts["1dof"]
+    # Upside down: only in-hand turns of 180 degrees (pre-tilt + tilt) make it in one move.
+    piece = SOMA["L"]
+    src = BlockPose("L", 1, 0.45, 0.2, 0.0)
+    flipped = 21  # body +z down
+    tg = Target(flipped, (0, 0, 0), np.eye(4), CellGrid((3, 2, 1)))
+    assert MovePlanner(TWO_DOF).grasps(piece, src, tg)
+    assert not MovePlanner(ONE_DOF).grasps(piece, src, tg)
+
+
+def test_placed_and_neighbouring_blocks_block_grasps():
+    lay = random_layout(SOMA, 4)
+    X_TS = lay.X_TS(CUBE.extent)
+    grid = CellGrid(CUBE.extent)
+    mp = MovePlanner(TWO_DOF)
+    pl = SOL.placements[0]
+    cands = mp.grasps(SOMA[pl.piece], lay.block(pl.piece), Target(pl.label, pl.offset, X_TS, grid))
+    everything = grid.mask(CUBE.cells) & ~grid.mask(pl.cells)
+    # With every other cell of the cube filled, any grasp's fingers hit something.
+    assert cands and not any(c.free(everything, 0) for c in cands)
+    assert all(c.free(0, 0) for c in cands)
+    # A neighbour right next to the block at pickup blocks the grasps that reach over it.
+    src = lay.block(pl.piece)
+    near = BlockPose("Q", 1, src.x + 0.035, src.y, src.yaw)
+    from soma_drake.core.pieces import Piece
+    cube1 = Piece("Q", ((0, 0, 0), (0, 0, 1)))
+    nb = Neighbours([(3, cube1, near)], lay.unit)
+    blocked = mp.grasps(SOMA[pl.piece], src, Target(pl.label, pl.offset, X_TS, grid), nb)
+    assert any(c.pickup_block == 1 << 3 for c in blocked)
+
+
+def test_cost_weights_change_the_ranking():
+    lay = random_layout(SOMA, 1)
+    X_TS = lay.X_TS(CUBE.extent)
+    pl = SOL.placement_of("Z")
+    tg = Target(pl.label, pl.offset, X_TS, CellGrid(CUBE.extent))
+    yaw_heavy = MovePlanner(TWO_DOF, CostWeights(k_width=0, k_pickup_pitch=0, k_release_pitch=0, k_yaw=1))
+    best = yaw_heavy.grasps(SOMA["Z"], lay.block("Z"), tg)[0]
+    assert best.cost == pytest.approx(min(abs(c.dyaw) for c in yaw_heavy.grasps(SOMA["Z"], lay.block("Z"), tg)))
+
+
+def test_gripper_configs():
+    assert gripper_config("2dof").can_tilt and not gripper_config("1dof").can_tilt
+    assert ONE_DOF.finger_offset > 0 and not ONE_DOF.symmetric and TWO_DOF.symmetric
+    assert len(TWO_DOF.collision_boxes(0.035)) == 4
+    with pytest.raises(ConfigError):
+        gripper_config("3dof")
+    with pytest.raises(ConfigError):
+        GripperConfig("x", dof=1, tilt_limit=1.0)
+    with pytest.raises(ConfigError):
+        GripperConfig("x", dof=2, grasp_clearance=-1.0, tilt_limit=1.0)

@@ -1,0 +1,108 @@
+"""Tests of the multi-stage planner: every plan passes the checker; strategies; errors."""
+
+
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from soma_drake.core.checker import check_plan
+from soma_drake.core.layout import BlockPose, Layout, random_layout
+from soma_drake.core.pieces import SOMA, Piece, PieceSet
+from soma_drake.core.planner import AssemblyPlan, _Context, _search_solution, plan_assembly
+from soma_drake.core.shapes import Shape, library_names, library_shape
+from soma_drake.core.solver import solve
+from soma_drake.errors import LayoutError, PlanningError
+
+SOLUTIONS = {}
+
+
+def _sols(name):
+    if name not in SOLUTIONS:
+        SOLUTIONS[name] = solve(library_shape(name)).solutions
+    return SOLUTIONS[name]
+
+
+@pytest.mark.parametrize("gripper", ["2dof", "1dof"])
+@pytest.mark.parametrize("name", library_names())
+def test_every_library_shape_plans_and_checks(name, gripper):
+    shape = library_shape(name)
+    lay = random_layout(SOMA, 11)
+    first = plan_assembly(shape, lay, gripper, strategy="first", solutions=_sols(name))
+    check_plan(first)
+    best = plan_assembly(shape, lay, gripper, strategy="best", solutions=_sols(name))
+    check_plan(best)
+    assert best.cost <= first.cost + 1e-6
+    assert sorted(best.sequence) == sorted(shape.pieces.names)
+    assert sum(m.kind == "place" for m in best.moves) == len(shape.pieces)
+    s = first.stats
+    assert s.solutions == len(_sols(name)) and s.total_ms > 0 and s.solutions_searched >= 1
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.integers(0, 100_000), st.sampled_from(["2dof", "1dof"]), st.sampled_from(["cube", "bridge", "stair"]),
+       st.booleans())
+def test_random_layouts_give_checked_plans(seed, gripper, name, upright):
+    lay = random_layout(SOMA, seed, upright=upright)
+    plan = plan_assembly(library_shape(name), lay, gripper, strategy="best", solutions=_sols(name))
+    check_plan(plan)
+
+
+def test_best_is_the_optimum_over_all_solutions():
+    shape = library_shape("bridge")
+    lay = random_layout(SOMA, 2)
+    plan = plan_assembly(shape, lay, "2dof", strategy="best", solutions=_sols("bridge"))
+    # Exhaustive: the cheapest order of every solution, no bound.
+    from soma_drake.core.grasps import DEFAULT_WEIGHTS, MovePlanner
+    from soma_drake.core.regrasp import find_spots
+    from soma_drake.core.layout import DEFAULT_REACH
+    from soma_drake.core.grippers import TWO_DOF
+    spot = find_spots(lay, shape.extent, DEFAULT_REACH, 1, SOMA)[0]
+    ctx = _Context(shape, lay, MovePlanner(TWO_DOF), spot, DEFAULT_WEIGHTS)
+    costs = [f.cost for s in _sols("bridge") if (f := _search_solution(ctx, s.placements, True)) is not None]
+    assert plan.cost == pytest.approx(min(costs))
+    assert plan.stats.solutions_searched <= len(_sols("bridge"))
+
+
+def test_first_strategy_and_analysis_fill_the_table_rows():
+    shape = library_shape("pyramid")
+    lay = random_layout(SOMA, 0)
+    plan = plan_assembly(shape, lay, "2dof", strategy="first", analyze=True, solutions=_sols("pyramid"))
+    s = plan.stats
+    assert s.check_all_ms is not None and s.direct_solutions is not None
+    if s.direct_solutions:
+        assert plan.regrasps == 0
+        assert s.best_direct_cost <= s.first_direct_cost + 1e-9
+        assert s.best_direct_cost <= s.mean_direct_cost + 1e-9
+        assert plan.cost == pytest.approx(s.first_direct_cost)
+
+
+def test_json_round_trip(tmp_path):
+    shape = library_shape("cube")
+    plan = plan_assembly(shape, random_layout(SOMA, 6, upright=True), "1dof", solutions=_sols("cube"))
+    path = tmp_path / "plan.json"
+    plan.save(path)
+    back = AssemblyPlan.load(path)
+    assert back.sequence == plan.sequence and back.cost == pytest.approx(plan.cost)
+    assert [m.kind for m in back.moves] == [m.kind for m in plan.moves]
+    check_plan(back)
+    with pytest.raises(PlanningError, match="plan JSON"):
+        AssemblyPlan.from_json("{}")
+
+
+def test_failures_name_the_stage():
+    post = Piece("post", ((0, 0, 0),))
+    bar = Piece("bar", ((0, 0, 0), (1, 0, 0), (2, 0, 0)))
+    pieces = PieceSet((post, bar), name="test")
+    # The bar would rest on the post by its end: no stable order.
+    shape = Shape("t", ((0, 0, 0), (0, 0, 1), (1, 0, 1), (2, 0, 1)), pieces)
+    lay = Layout((BlockPose("post", 1, 0.45, 0.1), BlockPose("bar", 1, 0.45, 0.2)))
+    with pytest.raises(PlanningError, match="sequence stage"):
+        plan_assembly(shape, lay, "2dof")
+    with pytest.raises(PlanningError, match="unknown strategy"):
+        plan_assembly(library_shape("cube"), random_layout(SOMA, 0), strategy="fast")
+    with pytest.raises(LayoutError):
+        plan_assembly(library_shape("cube"), Layout(random_layout(SOMA, 0).blocks[:-1]))
+    # A gripper too narrow for every row of the block: the grasp stage fails.
+    from soma_drake.core.grippers import GripperConfig
+    tiny = GripperConfig("tiny", dof=1, max_opening=0.02)
+    with pytest.raises(PlanningError, match="grasp stage"):
+        plan_assembly(library_shape("bridge"), random_layout(SOMA, 0), tiny, solutions=_sols("bridge"))

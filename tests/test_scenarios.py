@@ -1,0 +1,132 @@
+"""Scenario YAML: every named scenario loads and builds; bad files give clear ConfigErrors."""
+
+import numpy as np
+import pytest
+
+from soma_drake.core.layout import validate_layout
+from soma_drake.core.poses import block_pose, cell_centres
+from soma_drake.errors import ConfigError
+from soma_drake.station.scenario import (DIAGRAMS_DIR, GripperSimDriver, Scenario, Ur5eSimDriver,
+                                         load_scenario, scenario_names, scenario_to_yaml)
+from soma_drake.station.sim_station import make_station
+
+SCENARIOS = [(path, name) for path in sorted(DIAGRAMS_DIR.glob("*.yaml")) for name in scenario_names(path)]
+
+
+def test_the_default_file_has_the_documented_scenarios():
+    names = scenario_names(DIAGRAMS_DIR / "sim.yaml")
+    assert {"default", "one_dof", "pick"} <= set(names)
+    assert not any(n.startswith(".") for n in names)
+
+
+@pytest.mark.parametrize("path,name", SCENARIOS, ids=[f"{p.stem}:{n}" for p, n in SCENARIOS])
+def test_every_scenario_loads_and_builds(path, name):
+    scenario = load_scenario(path, name)
+    station = make_station(scenario)
+    assert station.HasInputPort("ur5e.position") and station.HasOutputPort("ur5e.state_estimated")
+    assert station.HasInputPort("gripper.tilt") == scenario.gripper_config().can_tilt
+    station.CreateDefaultContext()
+
+
+def test_default_and_one_dof_differ_only_by_gripper():
+    default = load_scenario(None, "default")
+    one = load_scenario(None, "one_dof")
+    assert (default.gripper, one.gripper) == ("2dof", "1dof")
+    assert isinstance(default.model_drivers["ur5e"], Ur5eSimDriver)
+    assert isinstance(default.model_drivers["gripper"], GripperSimDriver)
+    assert default.target_shape == "cube" and set(default.cameras) == {"cam_ceiling", "cam_wrist"}
+    ceiling, wrist = default.cameras["cam_ceiling"], default.cameras["cam_wrist"]
+    assert ceiling.width * ceiling.height >= 1920 * 1440 and ceiling.rgb
+    assert (wrist.width, wrist.height) == (640, 480) and wrist.depth and wrist.label
+
+
+def test_scenario_text_overrides_fields_and_merges_maps():
+    s = load_scenario(None, "default", "{gripper: 1dof, random_seed: 5, model_drivers: {ur5e: !Ur5eSimDriver {kp: [1, 2, 3, 4, 5, 6]}}}")
+    assert s.gripper == "1dof" and s.random_seed == 5
+    assert s.model_drivers["ur5e"].kp == [1, 2, 3, 4, 5, 6]
+    assert "gripper" in s.model_drivers  # retained from the file
+    assert load_scenario(scenario_text="{target_shape: tower}").target_shape == "tower"
+
+
+def test_scenario_round_trips_through_yaml(tmp_path):
+    s = load_scenario(None, "pick")
+    path = tmp_path / "s.yaml"
+    path.write_text("again:\n" + "\n".join("  " + line for line in scenario_to_yaml(s).splitlines()))
+    again = load_scenario(path, "again")
+    assert again.blocks == s.blocks and again.gripper == s.gripper
+    assert type(again.model_drivers["ur5e"]) is Ur5eSimDriver
+
+
+@pytest.mark.parametrize("text,match", [
+    ("{no_such_field: 1}", "no_such_field"),
+    ("{gripper: 3dof}", "unknown gripper '3dof'"),
+    ("{random_blocks: null, blocks: [{piece: Q}]}", "unknown piece 'Q'"),
+    ("{random_blocks: null, blocks: [{piece: T, label: 25}]}", "label must be 1..24"),
+    ("{random_blocks: {pieces: [X]}}", "unknown piece 'X'"),
+    ("{target_shape: no_such_shape}", "no_such_shape"),
+    ("{model_drivers: {ur5e: !NoSuchDriver {}}}", "NoSuchDriver"),
+    ("{model_drivers: {ur5e: !Ur5eSimDriver {kp: [1, 2]}}}", "kp must have 6"),
+    ("{ur5e_initial_q: [0, 0]}", "6 joint angles"),
+    ("{build_area: [0.1]}", "build_area"),
+    ("{gripper: [", "scenario_text"),
+    ("{cameras: {cam_wrist: {X_BC: {translation: [0, 0, 0.01]}}}}", "X_BC: must be identity"),
+    ("{cameras: {cam_x: {name: other}}}", "name field is 'other'"),
+])
+def test_bad_scenarios_raise_config_errors_naming_the_problem(text, match):
+    with pytest.raises(ConfigError, match=match):
+        load_scenario(None, "default", text)
+
+
+def test_missing_file_and_unknown_name(tmp_path):
+    with pytest.raises(ConfigError, match="no such scenario file"):
+        load_scenario(tmp_path / "nope.yaml", "default")
+    with pytest.raises(ConfigError, match="no scenario named 'nope'"):
+        load_scenario(None, "nope")
+
+
+def test_a_driver_for_a_missing_model_is_an_error():
+    s = load_scenario(None, "pick", "{model_drivers: {arm2: !Ur5eSimDriver {}}}")
+    with pytest.raises(ConfigError, match="arm2"):
+        make_station(s)
+
+
+def test_random_layout_is_seeded_and_valid_for_the_planner():
+    s = load_scenario(None, "default")
+    a, b = s.layout(), s.layout()
+    assert a == b
+    assert load_scenario(None, "default", "{random_seed: 1}").layout() != a
+    assert len(a.blocks) == 7
+    validate_layout(a, s.shape())  # stable, apart, in reach, clear of the build area
+    assert (a.target_x, a.target_y, a.target_yaw) == tuple(s.build_area)
+    for piece, label, x, y, yaw in s.block_layout():
+        # resting on the table: the lowest cube's centre half a unit up
+        assert cell_centres(piece, block_pose(piece, label, x, y, yaw))[:, 2].min() == pytest.approx(0.0125)
+
+
+def test_blocks_and_random_blocks_are_exclusive_and_no_room_is_reported():
+    with pytest.raises(ConfigError, match="not both"):
+        load_scenario(None, "default", "{blocks: [{piece: T}]}")
+    with pytest.raises(ConfigError, match="no room"):
+        load_scenario(None, "default", "{random_blocks: {region: [0.3, 0.35, 0.0, 0.05]}}")
+
+
+def test_default_scenario_object_validates():
+    assert Scenario().validate().gripper == "2dof"
+
+
+def test_target_model_places_the_solved_shape_as_static_blocks():
+    s = load_scenario(None, "pick", "{target_model: [0.6, 0.25, 0.0]}")
+    station = make_station(s)
+    plant = station.GetSubsystemByName("plant")
+    context = plant.CreateDefaultContext()
+    names = [plant.GetModelInstanceName(plant.GetModelInstanceByName(f"target_{p.name}")) for p in s.piece_set()]
+    assert len(names) == 7
+    centres = []
+    for p in s.piece_set():
+        body = plant.GetBodyByName("block", plant.GetModelInstanceByName(f"target_{p.name}"))
+        assert not body.is_floating_base_body()
+        centres.append(cell_centres(p, body.EvalPoseInWorld(context).GetAsMatrix4(), s.unit))
+    cells = np.concatenate(centres)
+    # The 3x3x3 cube, 27 distinct cells, its footprint centred at (0.6, 0.25).
+    assert len({tuple(np.round(c / s.unit, 6)) for c in cells}) == 27
+    np.testing.assert_allclose(cells.mean(axis=0), [0.6, 0.25, 1.5 * s.unit], atol=1e-9)

@@ -5,11 +5,9 @@ Each benchmark module defines `HELP`, `add_arguments(parser)` and `run(args) -> 
 
 from __future__ import annotations
 
-import importlib
 import sys
 
-from soma_drake.cli import OneLineErrorParser
-from soma_drake.errors import SomaError
+from soma_drake.cli import run_subcommand, subcommand_parser
 
 BENCHMARKS = {
     "solve": "soma_drake.bench.solve",
@@ -19,20 +17,8 @@ BENCHMARKS = {
 
 
 def main(argv=None) -> int:
-    parser = OneLineErrorParser(prog="python -m soma_drake.bench")
-    sub = parser.add_subparsers(dest="bench", metavar="NAME", parser_class=OneLineErrorParser)
-    sub.required = True
-    for name, module_name in BENCHMARKS.items():
-        module = importlib.import_module(module_name)
-        p = sub.add_parser(name, help=module.HELP, description=module.HELP)
-        module.add_arguments(p)
-        p.set_defaults(_run=module.run)
-    args = parser.parse_args(argv)
-    try:
-        return int(args._run(args) or 0)
-    except SomaError as e:
-        print(f"soma_drake.bench {args.bench}: error: {e}", file=sys.stderr)
-        return 2
+    parser = subcommand_parser("python -m soma_drake.bench", "Benchmarks of soma_drake.", BENCHMARKS)
+    return run_subcommand(parser, argv)
 
 
 if __name__ == "__main__":

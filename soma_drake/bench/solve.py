@@ -9,13 +9,13 @@ tables and the shape's symmetry group are cached, as they are in a running plann
 
 from __future__ import annotations
 
-import argparse
 import json
 import platform
 import statistics
 import sys
 import time
 
+from soma_drake.cli import int_at_least
 from soma_drake.core.shapes import library_names, library_shape, paper_solution_count
 from soma_drake.core.solver import BACKENDS, compiled_kernel_available, solve
 
@@ -33,32 +33,12 @@ PAPER_MS = {
 }
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
-
-
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
-    return value
-
-
 def add_arguments(p) -> None:
-    p.add_argument("--repeat", type=_positive_int, default=50, metavar="N",
+    p.add_argument("--repeat", type=int_at_least(1), default=50, metavar="N",
                    help="timed runs per shape after one warm-up run (default: 50)")
     p.add_argument("--backend", choices=BACKENDS, default="auto",
                    help="backend of the main columns (default: auto, the C kernel when built)")
-    p.add_argument("--python-repeat", type=_count, default=None, metavar="N",
+    p.add_argument("--python-repeat", type=int_at_least(0), default=None, metavar="N",
                    help="timed runs of the pure-Python backend (default: min(repeat, 5); 0 skips it)")
     p.add_argument("--shapes", nargs="+", choices=library_names(), metavar="NAME",
                    help=f"library shapes to time (default: all of {', '.join(library_names())})")

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 
+from soma_drake.cli import int_at_least
 from soma_drake.core.pieces import PieceSet
 from soma_drake.core.shapes import Shape
 from soma_drake.core.solver import BACKENDS, solve
@@ -18,18 +18,7 @@ def add_arguments(p) -> None:
     p.add_argument("--first", action="store_true", help="stop at the first solution")
     p.add_argument("--pieces", metavar="FILE", help="piece-set JSON (default: the seven Soma pieces)")
     p.add_argument("--backend", choices=BACKENDS, default="auto", help="search kernel (default: auto)")
-    p.add_argument("--show", type=count, default=0, metavar="N", help="also print the first N solutions")
-
-
-def count(text: str) -> int:
-    """argparse type: a whole number >= 0."""
-    try:
-        n = int(text)
-    except ValueError:
-        n = -1
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}")
-    return n
+    p.add_argument("--show", type=int_at_least(0), default=0, metavar="N", help="also print the first N solutions")
 
 
 def run(args) -> int:

@@ -29,7 +29,7 @@ import numpy as np
 
 from soma_drake.core.layout import random_layout
 from soma_drake.core.pieces import SOMA
-from soma_drake.core.poses import cell_centres, make_transform, placement_pose, rot_z
+from soma_drake.core.poses import block_pose, cell_centres, make_transform, placement_pose, rot_z
 from soma_drake.core.shapes import library_names, library_shape
 from soma_drake.core.solver import solve
 
@@ -106,7 +106,11 @@ class _Stats:
                 print(f"  {tag} scene {seed}: {truth.piece} label {truth.label} -> {det.label} "
                       f"ambiguous={det.ambiguous} {det.alternatives} pos {pos * 1e3:.3f} mm "
                       f"yaw {math.degrees(dyaw):.3f} deg", file=sys.stderr)
-        self.issues += sum(1 for i in detections.issues if i.kind != "missing_piece")
+        for i in detections.issues:
+            if i.kind != "missing_piece":
+                self.issues += 1
+                if verbose:
+                    print(f"  {tag} scene {seed}: issue {i.kind}: {i.message}", file=sys.stderr)
 
     def rows(self):
         n = max(self.blocks, 1)
@@ -171,7 +175,11 @@ def run(args) -> int:
         rgb = RgbBlockDetector(SOMA, LabColorSegmenter.calibrate([v.rgb], [mask], SOMA.names))
 
     depth_stats, rgb_stats = _Stats(), _Stats()
-    view_times, rgb_times, fused_times = [], [], []
+    view_times, view_cpu, rgb_times, fused_times, ov_times, cl_times = [], [], [], [], [], []
+    # Warm-up: first calls build caches (template edges, OpenCV and NumPy kernels).
+    warm = RenderScene([SceneBlock(SOMA["L"], block_pose(SOMA["L"], 1, 0.45, 0.0, 0.3))])
+    for _ in range(3):
+        detector.detect(warm.render(wrist, look_at_pose((0.45, 0.0), 0.3)))
     t_start = time.perf_counter()
     for k in range(args.scenes):
         seed = args.seed + k
@@ -185,6 +193,9 @@ def run(args) -> int:
         survey = survey_blocks(capture, detector)
         depth_stats.add(layout, survey.detections, args.verbose, "depth", seed)
         view_times += survey.view_times
+        view_cpu += survey.view_cpu_times
+        ov_times.append(survey.view_times[0])
+        cl_times += survey.view_times[1:]
         fused_times.append(survey.detections.time_s)
         if rgb is not None:
             v = noisy_view(scene.render(ceiling, X_ceiling, name="ceiling"), rng, color=color_noise)
@@ -229,6 +240,14 @@ def run(args) -> int:
     vt = np.array(view_times) * 1e3
     print(f"  {'detection time per view (ms)':38s} median {np.median(vt):.1f}, 90% {np.percentile(vt, 90):.1f}, "
           f"max {vt.max():.1f}  (paper: < 20)")
+    ct = np.array(view_cpu) * 1e3
+    print(f"  {'  same, CPU time of this process (ms)':38s} median {np.median(ct):.1f}, 90% {np.percentile(ct, 90):.1f}, "
+          f"max {ct.max():.1f}  ({len(vt)} views)")
+    print(f"  {'  overview views (7 blocks) (ms)':38s} median {1e3 * np.median(ov_times):.1f}, "
+          f"max {1e3 * np.max(ov_times):.1f}")
+    if cl_times:
+        print(f"  {'  close-up views (ms)':38s} median {1e3 * np.median(cl_times):.1f}, "
+              f"max {1e3 * np.max(cl_times):.1f}")
     print(f"  {'fusion of all close-ups (ms)':38s} median {1e3 * statistics.median(fused_times):.1f}")
     if rgb is not None:
         print()

@@ -1,7 +1,7 @@
 """Free-space evidence: which cells of a voxel grid some view has seen through.
 
-A cell whose centre projects onto a pixel that measured a surface clearly behind the
-centre is empty (the ray passed through it). This settles what a heightmap cannot:
+A point that projects onto a pixel which measured a surface clearly behind it is in
+empty space (the ray passed through it); a cell with such sample points is empty. This settles what a heightmap cannot:
 cubes hidden under an overhang (an ambiguous block orientation, a target shape's
 cells under an arch), when some view looks in from the side.
 """
@@ -49,23 +49,3 @@ def cell_free_votes(cells: np.ndarray, to_T, geoms, unit: float, **kw) -> np.nda
     q = (cells[:, None, :] + CELL_SAMPLES[None]).reshape(-1, 3)
     votes = seen_through(to_T(q), geoms, **kw)
     return votes.reshape(len(cells), len(CELL_SAMPLES)).sum(axis=1)
-
-
-def surface_hits(cells_lo: np.ndarray, cell_size: float, geoms, to_local, shape: tuple[int, int, int],
-                 segment_points) -> np.ndarray:
-    """Counts, per cell of a local grid, of measured surface points just behind a face.
-
-    `to_local(points_T) -> (n, 3)` maps T points to grid coordinates in cells;
-    `segment_points(g) -> (points_T, rays_T)` gives each view's points and unit rays.
-    A point stepped 0.25 cell along its ray lies inside the cell whose face it is on.
-    """
-    hits = np.zeros(shape, dtype=np.int64)
-    for g in geoms:
-        pts, rays = segment_points(g)
-        if len(pts) == 0:
-            continue
-        q = to_local(pts + 0.25 * cell_size * rays)
-        ijk = np.floor(q).astype(np.int64)
-        ok = np.all((ijk >= 0) & (ijk < np.array(shape)), axis=1)
-        np.add.at(hits, tuple(ijk[ok].T), 1)
-    return hits

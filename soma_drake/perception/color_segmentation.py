@@ -105,11 +105,14 @@ class LabColorSegmenter:
 
     @staticmethod
     def calibrate(images: Sequence[np.ndarray], masks: Sequence[np.ndarray], names: Sequence[str],
-                  min_lightness: float = 12.0, **kw) -> "LabColorSegmenter":
+                  min_lightness: float = 12.0, fallback: "LabColorSegmenter | None" = None,
+                  **kw) -> "LabColorSegmenter":
         """From reference images and per-pixel masks (k = names[k], -1 = table).
 
         Each class gets the median Lab of its lit pixels (lightness above
-        `min_lightness`), which is what the camera sees under the cell's lighting.
+        `min_lightness`), which is what the camera sees under the cell's lighting. A
+        class absent from the references takes its colour from `fallback` (e.g.
+        `from_pieces`), or the calibration fails naming it.
         """
         labs, keys = [], []
         for img, m in zip(images, masks):
@@ -122,9 +125,13 @@ class LabColorSegmenter:
         cents = []
         for k, name in enumerate(names):
             sel = (key == k) & lit
-            if sel.sum() < 20:
-                raise PerceptionError(f"colour calibration: class {name!r} has only {int(sel.sum())} lit pixels")
-            cents.append(np.median(lab[sel], axis=0))
+            if sel.sum() >= 20:
+                cents.append(np.median(lab[sel], axis=0))
+            elif fallback is not None and name in fallback.names:
+                cents.append(fallback.centroids[list(fallback.names).index(name)])
+            else:
+                raise PerceptionError(f"colour calibration: class {name!r} has only {int(sel.sum())} lit pixels "
+                                      f"in the reference images and no fallback colour")
         sel = (key == -1) & lit
         if sel.sum() < 20:
             raise PerceptionError("colour calibration: no table pixels in the reference images")

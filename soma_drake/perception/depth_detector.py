@@ -8,12 +8,11 @@ from the wrist camera) fuse into one estimate per block, and views that look und
 overhang settle orientations a single top view cannot tell apart.
 """
 
-from __future__ import annotations
-
+# No `from __future__ import annotations`: yaml_load_typed reads the config field types.
 import logging
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Callable, Iterable, Sequence
 
 import cv2
@@ -37,7 +36,7 @@ log = logging.getLogger(__name__)
 QUARTER = math.pi / 2
 
 
-@dataclass(frozen=True)
+@dataclass
 class DepthDetectorConfig:
     """Parameters of the depth block detector (metres unless said otherwise)."""
 
@@ -72,8 +71,11 @@ def wrap_pose(piece: Piece, label: int, yaw: float) -> tuple[int, float]:
     """(canonical label, yaw in [0, pi/2)) for the same physical pose R = Rz(yaw) R(label)."""
     k = math.floor(yaw / QUARTER)
     yaw_w = yaw - k * QUARTER
+    if yaw_w < 0.0:                     # rounding just below a multiple of pi/2
+        yaw_w += QUARTER
+        k -= 1
     if yaw_w >= QUARTER - 1e-12:
-        yaw_w -= QUARTER
+        yaw_w = max(yaw_w - QUARTER, 0.0)
         k += 1
     lab = compose(1 + (k % 4), label)
     return piece.canonical_label(lab), yaw_w
@@ -119,8 +121,6 @@ class DepthBlockDetector:
         blocks, issues = [], []
         for seg in hm.segments:
             result = self._segment(seg, geom, hm, edges)
-            if result is None:
-                continue
             if isinstance(result, PerceptionIssue):
                 issues.append(result)
             else:
@@ -139,14 +139,21 @@ class DepthBlockDetector:
         cam = geom.view.X_TC[:3, 3]
         if math.atan2(math.hypot(*(cxy - cam[:2])), cam[2]) > cfg.max_view_angle:
             # So oblique a view hides parts of the block behind its own columns.
-            return None
-        rect = cv2.minAreaRect(pts[:, :2].astype(np.float32))
+            return PerceptionIssue("truncated", f"view {geom.view.name!r}: the object at "
+                                   f"({cxy[0]:.3f}, {cxy[1]:.3f}) is seen too obliquely to be typed", *cxy)
+        # The top faces cover the footprint; side faces and leftover flying pixels
+        # (strung out along the rays at a tall edge) stay out of the box fit.
+        zl = pts[:, 2] / u
+        on_top = (zl > 0.5) & (np.abs(zl - np.rint(zl)) < 0.2)
+        box_pts = pts[on_top] if on_top.sum() >= 30 else pts
+        step = max(len(box_pts) // 1500, 1)     # the box is coarse: a subsample will do
+        rect = cv2.minAreaRect(box_pts[::step, :2].astype(np.float32))
         corners = cv2.boxPoints(rect).astype(float)
         e = corners[1] - corners[0]
         yaw = math.atan2(e[1], e[0]) % QUARTER
         c, s = math.cos(yaw), math.sin(yaw)
         R = np.array([[c, -s], [s, c]])
-        local = (pts[:, :2] - np.asarray(rect[0])) @ R
+        local = (box_pts[:, :2] - np.asarray(rect[0])) @ R
         k = max(int(0.003 * len(local)), 0)
         srt = np.sort(local, axis=0)
         lo, hi = srt[k], srt[len(local) - 1 - k]
@@ -167,7 +174,8 @@ class DepthBlockDetector:
                 or np.any(n > self.library.max_extent):
             return self._unmatched(geom, centre, size, None, "its footprint "
                                    f"{size[0]:.2f} x {size[1]:.2f} units is no piece's")
-        heights = self._read_heights(local - lo, z, n, geom, centre, yaw)
+        q_all = (pts[:, :2] - centre) @ R + (hi - lo) / 2
+        heights = self._read_heights(q_all, z, n, geom, centre, yaw)
         color_piece = None
         if self.color_classifier is not None and geom.view.rgb is not None:
             color_piece = self.color_classifier(geom.view, seg.u, seg.v)
@@ -369,11 +377,16 @@ class DepthBlockDetector:
         return blocks, issues
 
     def _drop_explained(self, issues: list[PerceptionIssue], blocks: list[BlockDetection]) -> list[PerceptionIssue]:
-        """A block truncated in one view but seen whole in another is no issue."""
+        """A block truncated (or misread) in one view but seen whole in another is no issue."""
         u = self.config.unit
         out = []
         for i in issues:
             if i.kind == "truncated" and any(math.hypot(b.x - i.x, b.y - i.y) < 2.5 * u for b in blocks):
+                continue
+            # One view misread a block that other views matched at the same place
+            # (a merged pair of touching blocks is centred between them, not on one).
+            if i.kind in ("unknown_object", "touching_blocks") and any(
+                    math.hypot(b.x - i.x, b.y - i.y) < 0.3 * u for b in blocks):
                 continue
             out.append(i)
         # The same problem seen in several views is one issue.

@@ -13,20 +13,19 @@ The steps of the paper's depth pipeline that do not depend on the piece models:
   4. connected components -> the points of each segment.
 """
 
-from __future__ import annotations
-
+# No `from __future__ import annotations`: yaml_load_typed reads the config field types.
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from soma_drake.perception.camera import CameraIntrinsics, View, normalized_grid
+from soma_drake.perception.camera import View, normalized_grid
 
 _NEIGHBOURS = np.array([[1, 1, 1], [1, 0, 1], [1, 1, 1]], dtype=np.uint8)
 _CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], dtype=np.uint8)
 
 
-@dataclass(frozen=True)
+@dataclass
 class HeightmapConfig:
     """Parameters of the view-level steps (metres unless said otherwise)."""
 

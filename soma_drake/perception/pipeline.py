@@ -18,7 +18,7 @@ from soma_drake.perception.camera import View
 from soma_drake.perception.depth_detector import DepthBlockDetector
 from soma_drake.perception.results import Detections, TargetObservation
 from soma_drake.perception.target_shape import TargetDetectorConfig, detect_target_shape
-from soma_drake.perception.views import closeup_poses, overview_pose, target_poses
+from soma_drake.perception.views import closeup_poses, overview_pose, side_poses, target_poses
 
 Capture = Callable[[str, np.ndarray], View]
 
@@ -30,32 +30,40 @@ class BlockSurvey:
     detections: Detections
     overview: Detections
     views: list[View] = field(default_factory=list)
-    view_times: list[float] = field(default_factory=list)   # s, one detection per view
+    view_times: list[float] = field(default_factory=list)   # s wall clock, one detection per view
+    view_cpu_times: list[float] = field(default_factory=list)  # s of this process's CPU time
 
 
 def survey_blocks(capture: Capture, detector: DepthBlockDetector, *,
                   overview_X_TC: np.ndarray | None = None, closeup_height: float = 0.25,
                   tilt: float = math.radians(35), expected=None) -> BlockSurvey:
-    """Overview -> a close-up above every block (and every issue with a position) ->
-    tilted views around ambiguous blocks -> one fused estimate from the close-ups."""
+    """Overview -> a close-up above every block (and every issue with a position),
+    fused -> four tilted views around each block still ambiguous, which settle what
+    they can."""
     X0 = overview_pose() if overview_X_TC is None else overview_X_TC
     ov = capture("overview", X0)
+    c0 = time.process_time()
     overview = detector.detect(ov, expected=expected)
-    times = [overview.time_s]
-    detect_views, carve_views = [], []
-    for name, X in closeup_poses(overview, height=closeup_height, tilt=tilt):
+    times, cpu = [overview.time_s], [time.process_time() - c0]
+    closeups = []
+    for name, X in closeup_poses(overview, height=closeup_height, side_views_for_ambiguous=False):
         v = capture(name, X)
-        if "_side" in name:
-            carve_views.append(v)
-        else:
-            t0 = time.perf_counter()
-            detector.detect(v, expected=())
-            times.append(time.perf_counter() - t0)
-            detect_views.append(v)
-    if not detect_views:
-        return BlockSurvey(overview, overview, [ov], times)
-    fused = detector.detect(detect_views, expected=expected, carve_views=carve_views)
-    return BlockSurvey(fused, overview, [ov] + detect_views + carve_views, times)
+        t0, c0 = time.perf_counter(), time.process_time()
+        detector.detect(v, expected=())
+        times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+        closeups.append(v)
+    if not closeups:
+        return BlockSurvey(overview, overview, [ov], times, cpu)
+    fused = detector.detect(closeups, expected=expected)
+    sides = []
+    for b in fused.blocks:
+        if b.ambiguous:
+            sides += [capture(n, X) for n, X in side_poses(f"closeup_{b.piece}", (b.x, b.y), b.yaw,
+                                                           closeup_height, tilt)]
+    if sides:
+        fused = detector.detect(closeups, expected=expected, carve_views=sides)
+    return BlockSurvey(fused, overview, [ov] + closeups + sides, times, cpu)
 
 
 def survey_target(capture: Capture, centre: Sequence[float], pieces, *, height: float = 0.30,

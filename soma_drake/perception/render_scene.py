@@ -92,7 +92,6 @@ class RenderScene:
                                unit=unit, fixed=True)
         plant.Finalize()
         self._label_to_block = {}
-        inspector = scene_graph.model_inspector()
         for i, inst in enumerate(instances):
             body = block_body(plant, inst)
             self._label_to_block[int(body.index())] = i

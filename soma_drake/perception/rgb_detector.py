@@ -13,8 +13,7 @@ pose. The orientation is the stable orientation class whose silhouette fits best
 classes whose silhouettes a top view cannot separate are reported as ambiguous.
 """
 
-from __future__ import annotations
-
+# No `from __future__ import annotations`: yaml_load_typed reads the config field types.
 import logging
 import math
 import time
@@ -25,9 +24,8 @@ import numpy as np
 
 from soma_drake.core.pieces import DEFAULT_UNIT, SOMA, PieceSet
 from soma_drake.core.poses import block_pose
-from soma_drake.perception.camera import project
 from soma_drake.errors import PerceptionError
-from soma_drake.perception.camera import View
+from soma_drake.perception.camera import View, project
 from soma_drake.perception.color_segmentation import BACKGROUND, UNKNOWN, LabColorSegmenter, Segmenter
 from soma_drake.perception.depth_detector import wrap_pose
 from soma_drake.perception.refine import fit_planar_pose
@@ -37,18 +35,17 @@ from soma_drake.perception.templates import DropEdges, Template, drop_edges, tem
 log = logging.getLogger(__name__)
 
 QUARTER = math.pi / 2
-DEBUG_DUMP = False
 _CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], dtype=np.uint8)
 
 
-@dataclass(frozen=True)
+@dataclass
 class RgbDetectorConfig:
     """Parameters of the ceiling-camera detector."""
 
     unit: float = DEFAULT_UNIT
     min_area_px: int = 150            # smaller colour regions are noise
     merge_px: int = 15                # same-colour regions this close are one block
-    gates: tuple[float, ...] = (0.012, 0.006, 0.003, 0.0015, 0.001, 0.001)
+    gates: list[float] = field(default_factory=lambda: [0.012, 0.006, 0.003, 0.0015, 0.001, 0.001])
     ambiguity_margin: float = 0.02    # silhouette overlaps this close are a tie
     min_iou: float = 0.85             # a worse best overlap is no block of that colour
     max_candidates: int = 4           # orientations given the full fit
@@ -95,38 +92,43 @@ class RgbBlockDetector:
         background = classes == BACKGROUND
         blocks, issues = [], []
         H, W = classes.shape
-        for k, name in enumerate(names):
-            if name not in self.pieces:
-                continue
-            mask = (classes == k).astype(np.uint8)
-            if mask.sum() < cfg.min_area_px:
-                continue
-            mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, _CROSS)
-            # The dark side face of a step splits one block's colour into pieces:
-            # regions of one colour closer than `merge_px` are one block.
-            grown = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (cfg.merge_px, cfg.merge_px)))
-            n, lab, stats, _ = cv2.connectedComponentsWithStats(grown, connectivity=8)
-            lab = np.where(mask > 0, lab, 0)
-            areas = np.bincount(lab.ravel(), minlength=n)
-            comps = [c for c in range(1, n) if areas[c] >= cfg.min_area_px]
-            for c in comps:
-                x0, y0, w, h = stats[c, :4]
-                if x0 <= 0 or y0 <= 0 or x0 + w >= W or y0 + h >= H:
-                    issues.append(PerceptionIssue("truncated", f"view {view.name!r}: a {name} block at the "
-                                                  f"image border is partly out of view"))
+        disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (cfg.merge_px, cfg.merge_px))
+        # Regions of block colour anywhere, grown so that one block's pieces of colour
+        # (split by a dark step face) fall into one region; then each colour inside.
+        fg = cv2.morphologyEx((classes >= 0).astype(np.uint8), cv2.MORPH_OPEN, _CROSS)
+        n_reg, reg, reg_stats, _ = cv2.connectedComponentsWithStats(cv2.dilate(fg, disk), connectivity=8)
+        for r in range(1, n_reg):
+            x0, y0, w, h = reg_stats[r, :4]
+            sub = (slice(max(y0 - 2, 0), min(y0 + h + 2, H)), slice(max(x0 - 2, 0), min(x0 + w + 2, W)))
+            in_reg = reg[sub] == r
+            cls = classes[sub]
+            present = np.bincount((cls[in_reg & (fg[sub] > 0)]).astype(np.int64) + 2, minlength=len(names) + 2)[2:]
+            at_border = x0 <= 0 or y0 <= 0 or x0 + w >= W or y0 + h >= H
+            for k in np.flatnonzero(present >= cfg.min_area_px):
+                name = names[k]
+                if name not in self.pieces:
                     continue
-                sub = (slice(max(y0 - 2, 0), min(y0 + h + 2, H)), slice(max(x0 - 2, 0), min(x0 + w + 2, W)))
-                comp = (lab[sub] == c)
-                near = cv2.dilate(comp.astype(np.uint8), cv2.getStructuringElement(
-                    cv2.MORPH_ELLIPSE, (cfg.merge_px, cfg.merge_px))) > 0
-                # The block's whole silhouette: its colour and its shadowed faces.
-                full = near & ((classes[sub] == k) | (classes[sub] == UNKNOWN))
-                full = cv2.morphologyEx(full.astype(np.uint8), cv2.MORPH_CLOSE, _CROSS) > 0
-                det = self._component(view, name, comp, background[sub], (sub[1].start, sub[0].start), full)
-                if isinstance(det, PerceptionIssue):
-                    issues.append(det)
-                else:
-                    blocks.append(det)
+                mask = ((cls == k) & in_reg & (fg[sub] > 0)).astype(np.uint8)
+                n, lab, stats, _ = cv2.connectedComponentsWithStats(cv2.dilate(mask, disk), connectivity=8)
+                lab = np.where(mask > 0, lab, 0)
+                areas = np.bincount(lab.ravel(), minlength=n)
+                for c in range(1, n):
+                    if areas[c] < cfg.min_area_px:
+                        continue
+                    if at_border:
+                        issues.append(PerceptionIssue("truncated", f"view {view.name!r}: a {name} block at the "
+                                                      f"image border is partly out of view"))
+                        continue
+                    comp = lab == c
+                    near = cv2.dilate(comp.astype(np.uint8), disk) > 0
+                    # The block's whole silhouette: its colour and its shadowed faces.
+                    full = near & ((cls == k) | (cls == UNKNOWN))
+                    full = cv2.morphologyEx(full.astype(np.uint8), cv2.MORPH_CLOSE, _CROSS) > 0
+                    det = self._component(view, name, comp, background[sub], (sub[1].start, sub[0].start), full)
+                    if isinstance(det, PerceptionIssue):
+                        issues.append(det)
+                    else:
+                        blocks.append(det)
         by_piece: dict[str, list[BlockDetection]] = {}
         for b in blocks:
             by_piece.setdefault(b.piece, []).append(b)
@@ -264,9 +266,6 @@ class RgbBlockDetector:
         results.sort(key=lambda r: -r[0])
         log.debug("%s: candidates %s", name, [(r[1].label, round(r[0], 3)) for r in results])
         score, t, fit = results[0]
-        if log.isEnabledFor(logging.DEBUG) and DEBUG_DUMP:
-            pred = self._project_silhouette(view, t, (fit.x, fit.y, fit.yaw), offset, full.shape)
-            cv2.imwrite(f"/tmp/sil_{name}.png", np.stack([full * 255, pred * 255, comp * 255], axis=-1).astype(np.uint8))
         if score < cfg.min_iou:
             return PerceptionIssue("unknown_object", f"view {view.name!r}: the {name}-coloured region at "
                                    f"({fit.x:.3f}, {fit.y:.3f}) does not look like any orientation of {name} "

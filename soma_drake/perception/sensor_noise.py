@@ -13,16 +13,15 @@ Colour: global exposure and white-balance changes (lighting changes, paper §4.1
 vignetting, and per-pixel Gaussian noise.
 """
 
-from __future__ import annotations
-
-from dataclasses import dataclass, replace
+# No `from __future__ import annotations`: yaml_load_typed reads the config field types.
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from soma_drake.perception.camera import CameraIntrinsics, View
 
 
-@dataclass(frozen=True)
+@dataclass
 class DepthNoiseConfig:
     """Depth camera faults; the defaults are a D405-like camera used at 0.2-0.5 m."""
 
@@ -37,13 +36,13 @@ class DepthNoiseConfig:
     seed: int = 0
 
 
-@dataclass(frozen=True)
+@dataclass
 class ColorNoiseConfig:
     """Colour camera faults and lighting changes."""
 
-    exposure_range: tuple[float, float] = (0.8, 1.2)   # global gain
+    exposure_range: list[float] = field(default_factory=lambda: [0.8, 1.2])   # global gain
     white_balance_jitter: float = 0.06                 # per-channel gain +- this
-    offset_range: tuple[float, float] = (-8.0, 8.0)    # added to every channel, 0..255
+    offset_range: list[float] = field(default_factory=lambda: [-8.0, 8.0])   # added per channel, 0..255
     vignetting: float = 0.25          # brightness lost at the image corners
     pixel_noise: float = 3.0          # 1-sigma per pixel and channel, 0..255
     seed: int = 0

@@ -9,8 +9,7 @@ faces; a cell no view settles is assumed filled and listed as unobservable, so t
 caller knows the shape rests on an assumption.
 """
 
-from __future__ import annotations
-
+# No `from __future__ import annotations`: yaml_load_typed reads the config field types.
 import logging
 import math
 from dataclasses import dataclass, field
@@ -32,7 +31,7 @@ log = logging.getLogger(__name__)
 QUARTER = math.pi / 2
 
 
-@dataclass(frozen=True)
+@dataclass
 class TargetDetectorConfig:
     """Parameters of the target-shape detector."""
 
@@ -142,6 +141,7 @@ def detect_target_shape(views: View | Sequence[View], pieces: PieceSet = SOMA,
     grid = np.array([(i, j, z) for i in range(n[0]) for j in range(n[1]) for z in range(nz)])
     votes = cell_free_votes(grid, to_T, geoms, u, noise_per_m2=cfg.heightmap.noise_per_m2)
     votes = votes.reshape(n[0], n[1], nz)
+    hits = _surface_hits(geoms, origin, R, lo, u, (n[0], n[1], nz))
     cells, unobservable = [], []
     for i in range(n[0]):
         for j in range(n[1]):
@@ -154,7 +154,8 @@ def detect_target_shape(views: View | Sequence[View], pieces: PieceSet = SOMA,
                 for z in range(nz):
                     if not col_free[z]:
                         cells.append((i, j, z))
-                        unobservable.append((i, j, z))
+                        if hits[i, j, z] < cfg.min_cell_points:
+                            unobservable.append((i, j, z))
                 continue
             if h == 0:
                 continue                            # the table shows: an empty column
@@ -163,8 +164,8 @@ def detect_target_shape(views: View | Sequence[View], pieces: PieceSet = SOMA,
                 if votes[i, j, z] >= cfg.free_votes:
                     continue                        # a view saw through it: empty
                 cells.append((i, j, z))
-                if not _face_seen(i, j, z, heights, votes, cfg):
-                    unobservable.append((i, j, z))
+                if hits[i, j, z] < cfg.min_cell_points:
+                    unobservable.append((i, j, z))     # assumed: no view saw its faces
     cells_sorted = tuple(sorted(cells))
     unobs = tuple(sorted(unobservable))
     shape, message = None, ""
@@ -209,18 +210,22 @@ def outline_yaw(xy: np.ndarray, grid: float = 0.001, min_edge: float = 0.008) ->
     return (math.atan2(sy, sx) / 4) % QUARTER
 
 
-def _face_seen(i: int, j: int, z: int, heights: np.ndarray, votes: np.ndarray, cfg) -> bool:
-    """A cell under a top face counts as seen when a neighbouring column is low enough
-    that its side face is open to the views and the cell in front of it was seen through
-    (so the view reached the face and found it)."""
-    nx, ny, nz = votes.shape
-    for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-        a, b = i + di, j + dj
-        if not (0 <= a < nx and 0 <= b < ny):
-            # On the outline: the outer face is open towards a tilted view.
-            return True
-        if heights[a, b] != -1 and heights[a, b] <= z:
-            return True
-        if votes[a, b, z] >= cfg.free_votes:
-            return True
-    return False
+def _surface_hits(geoms, origin, R, lo, u, shape) -> np.ndarray:
+    """Per cell of the assembly's grid, how many measured points lie on its faces.
+
+    A measured point stepped a quarter cell further along its camera ray lands inside
+    the cube whose face it is on: that cube is seen, not assumed.
+    """
+    hits = np.zeros(shape, dtype=np.int64)
+    for g in geoms:
+        if len(g.above_u) == 0:
+            continue
+        p = g.points(g.above_u, g.above_v)
+        r = g.rays(g.above_u.astype(float), g.above_v.astype(float))
+        r /= np.linalg.norm(r, axis=1, keepdims=True)
+        p = p + 0.25 * u * r
+        q = np.column_stack([((p[:, :2] - origin) @ R - lo) / u, p[:, 2] / u])
+        ijk = np.floor(q).astype(np.int64)
+        ok = np.all((ijk >= 0) & (ijk < np.array(shape)), axis=1)
+        np.add.at(hits, tuple(ijk[ok].T), 1)
+    return hits

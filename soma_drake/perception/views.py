@@ -9,7 +9,7 @@ camera poses X_TC; the arm planner turns them into wrist poses.
 from __future__ import annotations
 
 import math
-from typing import Iterable, Sequence
+from typing import Sequence
 
 import numpy as np
 
@@ -46,18 +46,23 @@ def overview_pose(centre: Sequence[float] = (0.45, 0.0), height: float = 0.62,
 def closeup_poses(detections: Detections, height: float = 0.25, tilt: float = math.radians(35),
                   side_views_for_ambiguous: bool = True) -> list[tuple[str, np.ndarray]]:
     """(name, X_TC) close-ups: one above each block or issue with a position, plus four
-    tilted views around each ambiguous block (to look under its overhang)."""
+    tilted views along the axes of each ambiguous block (to look under its overhang)."""
     poses = []
-    spots = [(f"closeup_{b.piece}", (b.x, b.y), b.ambiguous) for b in detections.blocks]
-    spots += [(f"closeup_{i.kind}_{k}", (i.x, i.y), True) for k, i in enumerate(detections.issues)
+    spots = [(f"closeup_{b.piece}", (b.x, b.y), b.ambiguous, b.yaw) for b in detections.blocks]
+    spots += [(f"closeup_{i.kind}_{k}", (i.x, i.y), True, 0.0) for k, i in enumerate(detections.issues)
               if np.isfinite(i.x) and i.kind in ("unknown_object", "touching_blocks", "truncated", "not_flat")]
-    for name, xy, ambiguous in spots:
+    for name, xy, ambiguous, yaw in spots:
         poses.append((name, look_at_pose(xy, height)))
         if ambiguous and side_views_for_ambiguous:
-            for k in range(4):
-                az = k * math.pi / 2
-                poses.append((f"{name}_side{k}", look_at_pose(xy, height, tilt=tilt, azimuth=az)))
+            poses += side_poses(name, xy, yaw, height, tilt)
     return poses
+
+
+def side_poses(name: str, xy: Sequence[float], yaw: float, height: float = 0.25,
+               tilt: float = math.radians(35)) -> list[tuple[str, np.ndarray]]:
+    """Four tilted views along a block's axes (`yaw`): they look into its gaps."""
+    return [(f"{name}_side{k}", look_at_pose(xy, height, tilt=tilt, azimuth=yaw + k * math.pi / 2))
+            for k in range(4)]
 
 
 def target_poses(centre: Sequence[float], yaw: float = 0.0, height: float = 0.30,

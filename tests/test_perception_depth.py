@@ -1,0 +1,145 @@
+"""The depth block detector on small rendered scenes, clean and with sensor faults."""
+
+import math
+
+import numpy as np
+import pytest
+
+from soma_drake.core.pieces import SOMA, Piece
+from soma_drake.core.poses import block_pose
+from soma_drake.perception.depth_detector import DepthBlockDetector, align_yaw, wrap_pose
+from soma_drake.perception.heightmap import HeightmapConfig, remove_spikes
+from soma_drake.perception.render_scene import RenderScene, SceneBlock, wrist_camera_config
+from soma_drake.perception.sensor_noise import DepthNoiseConfig, noisy_view
+from soma_drake.perception.views import closeup_poses, look_at_pose
+
+CAM = wrist_camera_config()
+
+
+def _scene(*blocks):
+    return RenderScene([SceneBlock(SOMA[p] if isinstance(p, str) else p,
+                                   block_pose(SOMA[p] if isinstance(p, str) else p, l, x, y, yaw))
+                        for p, l, x, y, yaw in blocks])
+
+
+def _check(det, name, label, x, y, yaw, pos_tol=0.0005, yaw_tol=math.radians(0.5)):
+    b = det.by_piece()[name]
+    piece = SOMA[name]
+    lt, yt = wrap_pose(piece, label, yaw)
+    assert b.label == lt, f"{name}: label {b.label}, want {lt}"
+    ya = align_yaw(piece, b.label, b.yaw, lt, yt)
+    assert ya is not None and abs(ya - yt) < yaw_tol, f"{name}: yaw {b.yaw} vs {yt}"
+    assert math.hypot(b.x - x, b.y - y) < pos_tol, f"{name}: position off by {math.hypot(b.x - x, b.y - y)}"
+    return b
+
+
+@pytest.fixture(scope="module")
+def three_blocks():
+    blocks = [("L", 1, 0.42, -0.03, 0.3), ("T", 10, 0.50, 0.04, 1.1), ("A", 4, 0.40, 0.06, 0.05)]
+    return blocks, _scene(*blocks)
+
+
+def test_clean_closeups_give_submillimetre_poses(three_blocks):
+    blocks, scene = three_blocks
+    det = DepthBlockDetector()
+    views = [scene.render(CAM, look_at_pose((x, y), 0.25)) for _, _, x, y, _ in blocks]
+    result = det.detect(views, expected=[b[0] for b in blocks])
+    assert not result.issues
+    for name, label, x, y, yaw in blocks:
+        b = _check(result, name, label, x, y, yaw, pos_tol=0.0003, yaw_tol=math.radians(0.3))
+        assert not b.ambiguous and b.edge_points > 50
+
+
+def test_noisy_overview_then_closeups_fuse(three_blocks):
+    blocks, scene = three_blocks
+    det = DepthBlockDetector()
+    rng = np.random.default_rng(5)
+    ov = noisy_view(scene.render(CAM, look_at_pose((0.45, 0.0), 0.5, yaw=math.pi / 2)), rng, DepthNoiseConfig())
+    first = det.detect(ov, expected=[b[0] for b in blocks])
+    assert {b.piece for b in first.blocks} == {"L", "T", "A"}
+    views = [noisy_view(scene.render(CAM, X), rng, DepthNoiseConfig())
+             for n, X in closeup_poses(first) if "_side" not in n]
+    fused = det.detect(views, expected=[b[0] for b in blocks])
+    for name, label, x, y, yaw in blocks:
+        b = _check(fused, name, label, x, y, yaw)
+        assert b.views >= 1 and b.position_sigma < 0.0005
+
+
+def test_spike_filter_removes_isolated_spikes_and_flying_pixels():
+    d = np.full((40, 40), 0.30, dtype=np.float32)
+    d[10:30, 10:30] = 0.25                  # a box top
+    d[5, 5] = 0.20                          # a spike towards the camera
+    d[20, 30] = 0.275                       # a flying pixel on the box edge
+    bad = remove_spikes(d, HeightmapConfig())
+    assert bad[5, 5] and bad[20, 30]
+    assert bad.sum() == 2
+
+
+def test_empty_table_reports_every_piece_missing():
+    scene = RenderScene([])
+    result = DepthBlockDetector().detect(scene.render(CAM, look_at_pose((0.45, 0.0), 0.4)))
+    assert result.blocks == ()
+    assert sorted(i.kind for i in result.issues) == ["missing_piece"] * 7
+
+
+def test_block_partly_out_of_view_is_flagged_not_guessed():
+    scene = _scene(("Z", 1, 0.45, 0.0, 0.2))
+    # The camera looks 9 cm beside the block: part of it is outside the image.
+    view = scene.render(CAM, look_at_pose((0.45, 0.09), 0.2))
+    result = DepthBlockDetector().detect(view, expected=["Z"])
+    assert result.blocks == ()
+    assert "truncated" in result.issue_kinds()
+
+
+def test_touching_blocks_are_flagged():
+    # An L and a T side by side with no gap: one region that is no piece.
+    scene = _scene(("L", 1, 0.45, 0.0, 0.0), ("T", 1, 0.45, 0.05, 0.0))
+    result = DepthBlockDetector().detect(scene.render(CAM, look_at_pose((0.45, 0.025), 0.3)), expected=["L", "T"])
+    assert result.blocks == ()
+    assert "touching_blocks" in result.issue_kinds()
+    assert {i.message for i in result.issues if i.kind == "missing_piece"} == {
+        "piece 'L' was not found on the table", "piece 'T' was not found on the table"}
+
+
+def test_unknown_object_is_flagged():
+    domino = Piece("domino", ((0, 0, 0), (1, 0, 0)))
+    scene = _scene((domino, 1, 0.45, 0.0, 0.4))
+    result = DepthBlockDetector().detect(scene.render(CAM, look_at_pose((0.45, 0.0), 0.25)))
+    assert result.blocks == ()
+    assert "unknown_object" in result.issue_kinds()
+
+
+def test_hidden_cube_is_ambiguous_from_above_and_settled_by_tilted_views():
+    # V standing with its single cube on top: from above, which column holds the
+    # lower cube cannot be seen.
+    scene = _scene(("V", 9, 0.45, 0.0, 0.4))
+    det = DepthBlockDetector()
+    top = scene.render(CAM, look_at_pose((0.45, 0.0), 0.25))
+    alone = det.detect(top, expected=["V"]).by_piece()["V"]
+    assert alone.ambiguous and alone.alternatives
+    sides = [scene.render(CAM, look_at_pose((0.45, 0.0), 0.25, tilt=math.radians(35), azimuth=a))
+             for a in (0.4, 0.4 + math.pi / 2, 0.4 + math.pi, 0.4 + 3 * math.pi / 2)]
+    settled = det.detect([top], expected=["V"], carve_views=sides)
+    b = _check(settled, "V", 9, 0.45, 0.0, 0.4)
+    assert not b.ambiguous
+
+
+def test_detector_rejects_a_colour_only_view():
+    from soma_drake.errors import PerceptionError
+    from soma_drake.perception.camera import View
+    v = View(RenderScene([]).render(CAM, look_at_pose((0.45, 0.0), 0.3)).intrinsics, np.eye(4),
+             rgb=np.zeros((480, 640, 3), np.uint8))
+    with pytest.raises(PerceptionError, match="needs a depth image"):
+        DepthBlockDetector().detect(v)
+
+
+def test_tilted_block_is_flagged_not_flat():
+    from soma_drake.core.poses import make_transform
+    piece = SOMA["L"]
+    c, s = math.cos(0.35), math.sin(0.35)
+    R = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])        # leaning 20 degrees about x
+    X_TB = make_transform(R, np.array([0.43, -0.02, 0.012]))
+    scene = RenderScene([SceneBlock(piece, X_TB)])
+    result = DepthBlockDetector().detect(scene.render(CAM, look_at_pose((0.45, 0.0), 0.25)), expected=["L"])
+    assert result.blocks == ()
+    assert "not_flat" in result.issue_kinds()

@@ -198,7 +198,7 @@ class Neighbours:
 
     def __init__(self, items: Sequence[tuple[int, Piece, BlockPose]], unit: float):
         self.unit = unit
-        squares, tops, bits, centres = [], [], [], []
+        squares, tops, bits = [], [], []
         half = unit / 2
         for bit, piece, pose in items:
             X = pose.X_TB(piece, unit)
@@ -226,7 +226,17 @@ class Neighbours:
             return 0
         mask = 0
         R2 = X_TF[:2, :2]
-        for lo, hi in boxes_F:
+        # One vectorised bound for all boxes: most grasps are far from every neighbour.
+        b = np.array(boxes_F)  # (k, 2, 3)
+        cen = (b[:, 0, :2] + b[:, 1, :2]) / 2 @ R2.T + X_TF[:2, 3]
+        rad = np.hypot(b[:, 1, 0] - b[:, 0, 0], b[:, 1, 1] - b[:, 0, 1]) / 2 + self.unit * 0.7072
+        d2 = ((self.centres[None] - cen[:, None]) ** 2).sum(axis=2)
+        near = (d2 < (rad ** 2)[:, None]) & (self.tops[None] > X_TF[2, 3] + b[:, 0, 2][:, None] + CONTACT_EPS)
+        if not near.any():
+            return 0
+        for bi, (lo, hi) in enumerate(boxes_F):
+            if not near[bi].any():
+                continue
             # Cheap bound first: squares farther than the box's circumradius plus theirs.
             c = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2]) @ R2.T + X_TF[:2, 3]
             r = math.hypot(hi[0] - lo[0], hi[1] - lo[1]) / 2 + self.unit * 0.7072

@@ -237,7 +237,17 @@ def target_footprint(layout: Layout, extent: Sequence[int], margin: float = 0.0)
 
 
 def polygon_distance(a: np.ndarray, b: np.ndarray) -> float:
-    """Distance between two convex polygons (0 when they overlap or touch)."""
+    """Distance between two convex polygons (0 when they overlap or touch).
+
+    Exact up to 0.25 m; beyond that a lower bound (still above 0.25 m), which is all
+    the clearance tests need.
+    """
+    ca, cb = a.mean(axis=0), b.mean(axis=0)
+    ra = np.sqrt(((a - ca) ** 2).sum(axis=1).max())
+    rb = np.sqrt(((b - cb) ** 2).sum(axis=1).max())
+    gap = float(np.hypot(*(ca - cb))) - ra - rb
+    if gap > 0.25:  # far apart: the circle bound is all a caller compares with
+        return gap
     if _convex_overlap(a, b):
         return 0.0
     return min(_points_to_polygon_edges(a, b), _points_to_polygon_edges(b, a))
@@ -308,6 +318,8 @@ def validate_layout(layout: Layout, shape, *, reach: ReachArea = DEFAULT_REACH,
         feet.append((b, piece, foot))
     for i, (bi, pi, fi) in enumerate(feet):
         for bj, pj, fj in feet[i + 1:]:
+            if math.hypot(bi.x - bj.x, bi.y - bj.y) > 5 * layout.unit:
+                continue  # footprints are at most 3 x 3 cells: they cannot touch
             if _convex_overlap(fi, fj) and _cells_overlap(pi, bi, pj, bj, layout.unit):
                 raise LayoutError(f"blocks {bi.piece} and {bj.piece} overlap")
 

@@ -10,8 +10,12 @@ How it searches. A move's cost depends only on which pieces are already placed
 block them at pickup), so for one solution the cheapest assembly order is a shortest
 path over the 2^n builds, not an enumeration of the n! orders. We run A* over the
 builds the sequence stage allows (`AssemblyGraph.next_pieces`: lowerable and
-statically stable) with an admissible heuristic, the sum over the pieces still to
-place of their cheapest grasp ignoring what may block it.
+statically stable) with an admissible heuristic: for each piece still to place, its
+cheapest grasp not blocked by the pieces that must precede it (those under it) or
+follow it (those over it). Without re-grasps, a build in which some piece has every
+grasp blocked by placed cells is a dead end (placed cells only accumulate). With
+re-grasps, a blocked move enters the queue at a lower bound of its two-move cost and
+the re-grasp search (`regrasp.plan_regrasp`) runs only when it reaches the front.
 
 Strategies:
   * "first" (the paper's fast strategy): the solutions in solver order, moves without
@@ -19,8 +23,12 @@ Strategies:
     If no solution has one, the cheapest plan with re-grasps over all solutions.
   * "best": the lowest total cost over all solutions and orders, re-grasps allowed
     (each charged `CostWeights.k_regrasp`), by branch and bound: solutions in order of
-    their lower bound, each searched only below the best cost found so far; the search
-    stops when the next lower bound cannot beat it.
+    their lower bound, each searched only below the best cost found so far, stopping
+    when the next lower bound cannot beat it -- first without re-grasps, whose optimum
+    then bounds the search with re-grasps.
+
+`prepare(shape, gripper)` fills the layout-independent tables (solutions, integer
+grasp candidates from every resting orientation, sequence graphs) ahead of time.
 
 `analyze=True` also checks every solution for a plan without re-grasps, which fills
 the rows of Tables 1-2 that need all solutions (count, first/best/average cost).
@@ -29,6 +37,7 @@ the rows of Tables 1-2 that need all solutions (count, first/best/average cost).
 from __future__ import annotations
 
 import heapq
+import itertools
 import json
 import logging
 import math
@@ -159,6 +168,7 @@ class PlanStats:
     solutions_searched: int = 0
     regrasps: int = 0
     prepositions: int = 0
+    solutions_cached: bool = False  # solutions kept from `prepare`: solve_ms ~ 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -250,6 +260,10 @@ class _Context:
         self._direct: dict = {}
         self._regrasp: dict = {}
         self._first_moves: dict = {}
+        self._floor: dict = {}
+        # Exact re-grasp floors cost a move search per piece: worth it only when no
+        # plan without re-grasps bounds the search.
+        self.precise_floors = False
         self.stability = None  # the process-wide stability cache
         self.min_move = weights.k_width * layout.unit  # no move costs less
         self.regrasp_seconds = 0.0
@@ -280,11 +294,34 @@ class _Context:
             self.regrasp_seconds += time.perf_counter() - t
         return self._regrasp[key]
 
+    def regrasp_floor(self, piece: str) -> float:
+        """No re-grasp of `piece` costs less: the penalty, its cheapest move onto the
+        spot and the cheapest conceivable second move."""
+        r = self._floor.get(piece)
+        if r is None:
+            r = self.weights.k_regrasp + 2 * self.min_move
+            if not self.precise_floors:
+                return r
+            if callable(self.spot):
+                self.spot = self.spot()
+            if self.spot is not None:
+                t = time.perf_counter()
+                i = self.index[piece]
+                firsts = [self.planner.grasps(self.pieces[piece], self.layout.block(piece),
+                                              self.spot.target(self.pieces[piece], cls[0], self.planner.unit),
+                                              self.neighbours[i])
+                          for cls in self.pieces[piece].stable_classes()]
+                costs = [f[0].cost for f in firsts if f]
+                r = self.weights.k_regrasp + (min(costs) if costs else math.inf) + self.min_move
+                self.regrasp_seconds += time.perf_counter() - t
+            self._floor[piece] = r
+        return r
+
     def lower_bound(self, p: Placement, allow_regrasp: bool) -> float:
         d = self.direct(p)
         lb = d[0].cost if d else math.inf
         if allow_regrasp:
-            lb = min(lb, self.weights.k_regrasp + 2 * self.min_move)
+            lb = min(lb, self.regrasp_floor(p.piece))
         return lb
 
 
@@ -302,9 +339,20 @@ def _search_solution(ctx: _Context, placements: Sequence[Placement], allow_regra
     lbs = [ctx.lower_bound(p, allow_regrasp) for p in placements]
     if any(math.isinf(v) for v in lbs) or sum(lbs) >= bound:
         return None
-    graph = AssemblyGraph(ctx.shape, placements, ctx.stability)
+    graph = _graph(ctx.shape, placements)
     full = graph.full
     k_regrasp = ctx.weights.k_regrasp
+    # Tighter bounds from precedence: when piece i goes in, every piece that must come
+    # before it is placed and every piece that must come after it is on the table, so
+    # grasps those block can never serve.
+    floors = [ctx.regrasp_floor(p.piece) if allow_regrasp else math.inf for p in placements]
+    for i, p in enumerate(placements):
+        occ_before = graph.occupied(graph.before[i])
+        after = graph.after[i]
+        c = next((c for c in ctx.direct(p) if c.free(occ_before, after)), None)
+        lbs[i] = min(c.cost if c is not None else math.inf, floors[i])
+    if any(math.isinf(v) for v in lbs) or sum(lbs) >= bound:
+        return None
 
     def h(build: int) -> float:
         return sum(lbs[i] for i in range(n) if not build >> i & 1)
@@ -319,15 +367,33 @@ def _search_solution(ctx: _Context, placements: Sequence[Placement], allow_regra
         occ_b = graph.occupied(build)
         return any(not build >> j & 1 and all(m & occ_b for m in release_masks[j]) for j in range(n))
 
+    # A* with lazy re-grasps: a move that needs one enters the queue with a lower bound
+    # of its cost and is only worked out when it reaches the front, so the costly
+    # two-move search runs only where it can still matter.
     g_best = {0: 0.0}
     parent: dict[int, tuple] = {}
-    heap = [(h(0), 0.0, 0)]
+    tie = itertools.count()  # heap entries never compare their payloads
+    heap = [(h(0), 0.0, next(tie), 0, None)]
     while heap:
-        f, g, build = heapq.heappop(heap)
-        if g > g_best.get(build, math.inf):
-            continue
+        f, g, _, build, pending = heapq.heappop(heap)
         if f >= bound:
             return None
+        if pending is not None:
+            prev, i, g_prev = pending
+            if g_best.get(build, math.inf) <= g:
+                continue
+            rg = ctx.regrasp(placements[i])
+            r = None if rg is None else rg.best(graph.occupied(prev), full & ~prev & ~(1 << i))
+            if r is None:
+                continue
+            ng = g_prev + r[0] + k_regrasp
+            if ng < g_best.get(build, math.inf):
+                g_best[build] = ng
+                parent[build] = (prev, i, ("regrasp", (r[1], r[2])))
+                heapq.heappush(heap, (ng + h(build), ng, next(tie), build, None))
+            continue
+        if g > g_best.get(build, math.inf):
+            continue
         if build == full:
             steps = []
             b = build
@@ -340,38 +406,53 @@ def _search_solution(ctx: _Context, placements: Sequence[Placement], allow_regra
         occ = graph.occupied(build)
         for i in graph.next_pieces(build):
             on_table = full & ~build & ~(1 << i)
+            nb = build | 1 << i
             choice = None
-            cost = math.inf
             for c in ctx.direct(placements[i]):
                 if c.free(occ, on_table):
-                    choice, cost = ("direct", c), c.cost
+                    choice = c
                     break
-            if choice is None and allow_regrasp and (
-                    g + k_regrasp + 2 * ctx.min_move + h(build | 1 << i) < bound):
-                rg = ctx.regrasp(placements[i])
-                if rg is not None:
-                    r = rg.best(occ, on_table)
-                    if r is not None:
-                        choice, cost = ("regrasp", (r[1], r[2])), r[0] + k_regrasp
             if choice is None:
+                if allow_regrasp:
+                    tentative = g + floors[i]
+                    if tentative + h(nb) < bound and tentative < g_best.get(nb, math.inf):
+                        heapq.heappush(heap, (tentative + h(nb), tentative, next(tie), nb, (build, i, g)))
                 continue
-            nb = build | 1 << i
-            ng = g + cost
+            ng = g + choice.cost
             if ng < g_best.get(nb, math.inf):
                 if release_masks is not None and nb != full and dead(nb):
                     g_best[nb] = -math.inf  # never expand it
                     continue
                 g_best[nb] = ng
-                parent[nb] = (build, i, choice)
-                heapq.heappush(heap, (ng + h(nb), ng, nb))
+                parent[nb] = (build, i, ("direct", choice))
+                heapq.heappush(heap, (ng + h(nb), ng, next(tie), nb, None))
     return None
 
 
-def _branch_and_bound(ctx: _Context, solutions, allow_regrasp: bool) -> tuple[_Found | None, int]:
-    """Lowest-cost plan over all solutions; returns it and how many were searched."""
+_GRAPHS: dict[tuple, AssemblyGraph] = {}
+
+
+def _graph(shape: Shape, placements: Sequence[Placement]) -> AssemblyGraph:
+    """The (layout-independent) sequence graph of a solution, kept for the process."""
+    key = (shape, tuple((p.piece, p.label, p.offset) for p in placements))
+    g = _GRAPHS.get(key)
+    if g is None:
+        if len(_GRAPHS) > 50000:
+            _GRAPHS.clear()
+        g = _GRAPHS[key] = AssemblyGraph(shape, placements)
+    return g
+
+
+_INDEX: dict[int, tuple] = {}
+
+
+def _solution_index(solutions) -> tuple[list, list, np.ndarray]:
+    """(placements per solution, distinct placements, their index per solution):
+    built once per solutions tuple, so that bounds are one NumPy gather."""
+    hit = _INDEX.get(id(solutions))
+    if hit is not None and hit[0] is solutions:
+        return hit[1:]
     all_pls = [s.placements for s in solutions]
-    if not all_pls:
-        return None, 0
     keys: dict[tuple, int] = {}
     reps: list[Placement] = []
     ids = np.empty((len(all_pls), len(all_pls[0])), dtype=np.int64)
@@ -383,10 +464,23 @@ def _branch_and_bound(ctx: _Context, solutions, allow_regrasp: bool) -> tuple[_F
                 j = keys[k] = len(reps)
                 reps.append(p)
             ids[r, c] = j
+    if len(_INDEX) > 64:
+        _INDEX.clear()
+    _INDEX[id(solutions)] = (solutions, all_pls, reps, ids)
+    return all_pls, reps, ids
+
+
+def _branch_and_bound(ctx: _Context, solutions, allow_regrasp: bool,
+                      incumbent: _Found | None = None) -> tuple[_Found | None, int]:
+    """Lowest-cost plan over all solutions (cheaper than `incumbent`, if given); returns
+    it, or the incumbent, and how many solutions were searched."""
+    if not solutions:
+        return incumbent, 0
+    all_pls, reps, ids = _solution_index(solutions)
     lb_of = np.array([ctx.lower_bound(p, allow_regrasp) for p in reps])
     lbs = lb_of[ids].sum(axis=1)
     ranked = [(float(lbs[r]), r, all_pls[r]) for r in np.argsort(lbs, kind="stable") if np.isfinite(lbs[r])]
-    best: _Found | None = None
+    best: _Found | None = incumbent
     searched = 0
     for lb, _, pls in ranked:
         if best is not None and lb >= best.cost:
@@ -436,15 +530,21 @@ def plan_assembly(shape: Shape, layout: Layout, gripper: GripperConfig | str = "
             return find_spots(layout, shape.extent, reach, 1, pieces)[0]
     ctx = _Context(shape, current, planner, regrasp_spot, weights)
 
-    # Solutions (paper §5.1).
+    # Solutions (paper §5.1): solved now, or kept from `prepare`.
     t = time.perf_counter()
-    sols = solve(shape).solutions if solutions is None else tuple(solutions)
+    cached = solutions is None and shape in _PREPARED
+    if solutions is not None:
+        sols = solutions if isinstance(solutions, tuple) else tuple(solutions)
+    elif cached:
+        sols = _PREPARED[shape]
+    else:
+        sols = solve(shape).solutions
     solve_ms = (time.perf_counter() - t) * 1e3
     if not sols:
         raise PlanningError(f"solving stage: shape {shape.name!r} has no assembly solution "
                             f"with pieces {', '.join(pieces.names)}")
 
-    stats = dict(strategy=strategy, solutions=len(sols), solve_ms=solve_ms)
+    stats = dict(strategy=strategy, solutions=len(sols), solve_ms=solve_ms, solutions_cached=cached)
     if analyze:
         t = time.perf_counter()
         costs = []
@@ -468,11 +568,17 @@ def plan_assembly(shape: Shape, layout: Layout, gripper: GripperConfig | str = "
                 break
         if found is None:
             t = time.perf_counter()
+            ctx.precise_floors = True
             found, n = _branch_and_bound(ctx, sols, allow_regrasp=True)
             searched += n
             stats.update(regrasp_ms=(time.perf_counter() - t) * 1e3)
     else:
-        found, searched = _branch_and_bound(ctx, sols, allow_regrasp=True)
+        # The best plan without re-grasps first: a cheap, tight bound for the search
+        # with re-grasps, which then only opens re-grasps that can still win.
+        found, searched = _branch_and_bound(ctx, sols, allow_regrasp=False)
+        ctx.precise_floors = found is None
+        found, n = _branch_and_bound(ctx, sols, allow_regrasp=True, incumbent=found)
+        searched += n
         if ctx.regrasp_seconds:
             stats.update(regrasp_ms=ctx.regrasp_seconds * 1e3)
     if found is None:
@@ -511,7 +617,7 @@ def _failure_reason(ctx: _Context, sols) -> str:
     no_sequence = 0
     no_grasp: dict[str, int] = {}
     for s in sols:
-        graph = AssemblyGraph(ctx.shape, s.placements, ctx.stability)
+        graph = _graph(ctx.shape, s.placements)
         if not graph.can_finish(0):
             no_sequence += 1
             continue
@@ -532,6 +638,10 @@ def _failure_reason(ctx: _Context, sols) -> str:
             f"{ctx.planner.gripper.name} gripper")
 
 
+#: Solutions of the shapes `prepare` was called for.
+_PREPARED: dict[Shape, tuple] = {}
+
+
 def prepare(shape: Shape, gripper: GripperConfig | str = "2dof", solutions=None,
             unit: float | None = None) -> float:
     """Fills the process-wide tables the planner uses for `shape` and `gripper`, for any
@@ -544,10 +654,12 @@ def prepare(shape: Shape, gripper: GripperConfig | str = "2dof", solutions=None,
     from soma_drake.core.pieces import DEFAULT_UNIT
     mp = MovePlanner(g, DEFAULT_WEIGHTS, DEFAULT_UNIT if unit is None else unit)
     sols = solve(shape).solutions if solutions is None else tuple(solutions)
+    _PREPARED[shape] = sols
+    _solution_index(sols)
     grid = CellGrid(shape.extent)
     seen = set()
     for s in sols:
-        AssemblyGraph(shape, s.placements).can_finish(0)
+        _graph(shape, s.placements).can_finish(0)
         for p in s.placements:
             key = (p.piece, p.label, p.offset)
             if key in seen:

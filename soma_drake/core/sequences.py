@@ -51,6 +51,14 @@ class CellGrid:
             m |= 1 << self.index(c)
         return m
 
+    def column_below(self, cells) -> int:
+        """Mask of the grid cells strictly below any of `cells`, down to the table."""
+        m = 0
+        for x, y, z in cells:
+            for zz in range(int(z)):
+                m |= 1 << self.index((x, y, zz))
+        return m
+
     def column_above(self, cells) -> int:
         """Mask of the grid cells strictly above any of `cells`, up to the top."""
         m = 0
@@ -88,6 +96,22 @@ class AssemblyGraph:
         self.above_mask = [self.grid.column_above(p.cells) & ~m
                            for p, m in zip(placements, self.cell_mask)]
         self.full = (1 << self.n) - 1
+        # Precedence: a piece with a cell under a cell of piece i in the same column must
+        # be placed before i (it could not be lowered past i afterwards), transitively.
+        below = [self.grid.column_below(p.cells) & ~m for p, m in zip(placements, self.cell_mask)]
+        direct_before = [sum(1 << j for j in range(self.n) if j != i and self.cell_mask[j] & below[i])
+                         for i in range(self.n)]
+        self.before = []
+        for i in range(self.n):
+            closure, todo = 0, direct_before[i]
+            while todo:
+                low = todo & -todo
+                todo ^= low
+                if not closure & low:
+                    closure |= low
+                    todo |= direct_before[low.bit_length() - 1] & ~closure
+            self.before.append(closure)
+        self.after = [sum(1 << j for j in range(self.n) if self.before[j] >> i & 1) for i in range(self.n)]
         self._occ = {0: 0}
         self._stable: dict[int, bool] = {0: True}
         self._shared = stability_cache if stability_cache is not None else _STABILITY_CACHE

@@ -81,6 +81,17 @@ class Solution:
         return tuple(self._table.placement(i) for i in self._ids)
 
     @property
+    def placement_ids(self) -> tuple[int, ...]:
+        """Indices of the placements (one per piece, in piece-set order) in `table`:
+        equal ids mean equal placements among the solutions of one solve."""
+        return self._ids
+
+    @property
+    def table(self) -> "PlacementTable":
+        """The placement table this solution indexes (shared by one solve's solutions)."""
+        return self._table
+
+    @property
     def shape(self) -> Shape:
         return self._table.shape
 

@@ -36,6 +36,29 @@ log = logging.getLogger(__name__)
 
 QUARTER = math.pi / 2
 _CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], dtype=np.uint8)
+_SQUARE = np.ones((3, 3), dtype=np.uint8)
+
+#: Unit-cube corners (a, b, c), index 4a + 2b + c, and its faces as corner cycles with
+#: their outward normals (body frame).
+_CORNERS = np.array([(a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1)], dtype=float)
+_FACES = np.array([[0, 1, 3, 2], [4, 5, 7, 6], [0, 1, 5, 4], [2, 3, 7, 6], [0, 2, 6, 4], [1, 3, 7, 5]])
+_FACE_NORMALS = np.array([[-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]], dtype=float)
+
+#: Appearance classes of a pixel: table, lit top face, side face (dark), don't care.
+_TABLE, _TOP, _SIDE, _OTHER = 0, 1, 2, 3
+
+
+def footprint_twins(templates) -> dict[int, tuple[int, ...]]:
+    """Labels of the templates whose top-view footprints equal each template's.
+
+    Straight from above, a block shows only its footprint (the columns it occupies);
+    two stable classes with the same footprint in the same box frame -- a T on its
+    stem or on its bar, a standing L with its foot up or down, a flat A with the
+    raised cube on either end -- cast the same silhouette there. Only perspective
+    (side faces, heights) can tell them apart, and only away from the image centre.
+    """
+    keys = {t.label: (t.heights.shape, (t.heights > 0).tobytes()) for t in templates}
+    return {a: tuple(b for b in keys if b != a and keys[b] == ka) for a, ka in keys.items()}
 
 
 @dataclass
@@ -50,6 +73,12 @@ class RgbDetectorConfig:
     min_iou: float = 0.85             # a worse best overlap is no block of that colour
     max_candidates: int = 4           # orientations given the full fit
     min_coverage: float = 0.5         # of the visible model outline
+    # Twins (stable classes with the same footprint from straight above) are told
+    # apart only by what the ceiling camera sees of their side faces and heights: the
+    # winner must explain at least this many more pixels, and this fraction more of
+    # the pixels where the two predicted appearances differ, than each twin.
+    min_evidence_px: int = 60
+    min_evidence_fraction: float = 0.35
 
 
 @dataclass
@@ -80,6 +109,7 @@ class RgbBlockDetector:
         self._outlines = {(t.piece.name, t.label): _outline_edges(t.heights, self.config.unit)
                           for ts in self._templates.values() for t in ts}
         self.max_level = max(int(t.heights.max()) for ts in self._templates.values() for t in ts)
+        self._twins = {name: footprint_twins(ts) for name, ts in self._templates.items()}
 
     def detect(self, view: View, expected=None) -> Detections:
         """Blocks in one colour view (the ceiling camera), with issues."""
@@ -93,25 +123,41 @@ class RgbBlockDetector:
         blocks, issues = [], []
         H, W = classes.shape
         disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (cfg.merge_px, cfg.merge_px))
-        # Regions of block colour anywhere, grown so that one block's pieces of colour
-        # (split by a dark step face) fall into one region; then each colour inside.
-        fg = cv2.morphologyEx((classes >= 0).astype(np.uint8), cv2.MORPH_OPEN, _CROSS)
-        n_reg, reg, reg_stats, _ = cv2.connectedComponentsWithStats(cv2.dilate(fg, disk), connectivity=8)
+        # Solid colour: each class opened on its own, so that the mixed pixels along a
+        # block's outline (orange on the light table reads as yellow) make no block of
+        # their own; they stay `fringe`, part of the silhouette of the block they border.
+        solid = np.full(classes.shape, BACKGROUND, dtype=np.int8)
+        for k in np.flatnonzero(np.bincount(classes[classes >= 0].ravel(), minlength=len(names)) >= cfg.min_area_px):
+            solid[cv2.morphologyEx((classes == k).astype(np.uint8), cv2.MORPH_OPEN, _SQUARE) > 0] = k
+        fg = solid >= 0
+        dark = cv2.morphologyEx((classes == UNKNOWN).astype(np.uint8), cv2.MORPH_OPEN, _CROSS) > 0
+        # Regions of block colour and the dark faces between, grown so that one block's
+        # pieces of colour (split by a dark step face, up to a tall block's height in
+        # the image) fall into one region; then each colour inside.
+        n_reg, reg, reg_stats, _ = cv2.connectedComponentsWithStats(
+            cv2.dilate((fg | dark).astype(np.uint8), disk), connectivity=8)
         for r in range(1, n_reg):
             x0, y0, w, h = reg_stats[r, :4]
             sub = (slice(max(y0 - 2, 0), min(y0 + h + 2, H)), slice(max(x0 - 2, 0), min(x0 + w + 2, W)))
             in_reg = reg[sub] == r
             cls = classes[sub]
-            present = np.bincount((cls[in_reg & (fg[sub] > 0)]).astype(np.int64) + 2, minlength=len(names) + 2)[2:]
+            sol = solid[sub]
+            present = np.bincount((sol[in_reg & (sol >= 0)]).astype(np.int64), minlength=len(names))
+            if not np.any(present >= cfg.min_area_px):
+                continue
             at_border = x0 <= 0 or y0 <= 0 or x0 + w >= W or y0 + h >= H
+            owner = self._owners(sol, in_reg)
             for k in np.flatnonzero(present >= cfg.min_area_px):
                 name = names[k]
                 if name not in self.pieces:
                     continue
-                mask = ((cls == k) & in_reg & (fg[sub] > 0)).astype(np.uint8)
-                n, lab, stats, _ = cv2.connectedComponentsWithStats(cv2.dilate(mask, disk), connectivity=8)
-                lab = np.where(mask > 0, lab, 0)
-                areas = np.bincount(lab.ravel(), minlength=n)
+                mask = (sol == k) & in_reg
+                # Dark faces and fringe pixels go to the nearest solid colour.
+                own = in_reg & (owner == k) & (cls != BACKGROUND)
+                n, lab, stats, _ = cv2.connectedComponentsWithStats(cv2.dilate(own.astype(np.uint8), disk),
+                                                                    connectivity=8)
+                lab = np.where(own, lab, 0)
+                areas = np.bincount(lab[mask], minlength=n)
                 for c in range(1, n):
                     if areas[c] < cfg.min_area_px:
                         continue
@@ -119,12 +165,13 @@ class RgbBlockDetector:
                         issues.append(PerceptionIssue("truncated", f"view {view.name!r}: a {name} block at the "
                                                       f"image border is partly out of view"))
                         continue
-                    comp = lab == c
-                    near = cv2.dilate(comp.astype(np.uint8), disk) > 0
-                    # The block's whole silhouette: its colour and its shadowed faces.
-                    full = near & ((cls == k) | (cls == UNKNOWN))
-                    full = cv2.morphologyEx(full.astype(np.uint8), cv2.MORPH_CLOSE, _CROSS) > 0
-                    det = self._component(view, name, comp, background[sub], (sub[1].start, sub[0].start), full)
+                    comp = (lab == c) & mask
+                    # The block's whole silhouette: its colour, its dark faces, its fringe.
+                    full = cv2.morphologyEx((lab == c).astype(np.uint8), cv2.MORPH_CLOSE, _CROSS) > 0
+                    full &= cls != BACKGROUND
+                    near = lab == c
+                    det = self._component(view, name, int(k), cls, near, background[sub],
+                                          (sub[1].start, sub[0].start), full)
                     if isinstance(det, PerceptionIssue):
                         issues.append(det)
                     else:
@@ -141,6 +188,18 @@ class RgbBlockDetector:
             if name not in by_piece:
                 issues.append(PerceptionIssue("missing_piece", f"view {view.name!r}: no {name} block (its colour) found"))
         return Detections(tuple(blocks), tuple(issues), time.perf_counter() - t0)
+
+    @staticmethod
+    def _owners(solid: np.ndarray, in_reg: np.ndarray) -> np.ndarray:
+        """Per pixel, the class of the nearest solid-colour pixel of the region (-1: none)."""
+        src = (solid >= 0) & in_reg
+        if not src.any():
+            return np.full(solid.shape, BACKGROUND, dtype=np.int8)
+        _, idx = cv2.distanceTransformWithLabels((~src).astype(np.uint8), cv2.DIST_L2, 3,
+                                                 labelType=cv2.DIST_LABEL_PIXEL)
+        lut = np.full(int(idx.max()) + 1, BACKGROUND, dtype=np.int8)
+        lut[idx[src]] = solid[src]
+        return lut[idx]
 
     def _outline(self, view: View, comp: np.ndarray, background: np.ndarray, offset) -> _Outline:
         """Sub-pixel outline points where the block's region meets the table."""
@@ -192,6 +251,83 @@ class RgbBlockDetector:
         small = cv2.resize(big, (shape[1], shape[0]), interpolation=cv2.INTER_AREA)
         return (small >= 128).astype(np.uint8)
 
+    def _appearance(self, view: View, t: Template, pose, offset, shape) -> np.ndarray:
+        """(h, w) uint8 appearance classes of the block at `pose` seen from the camera.
+
+        Painter's algorithm over the block's cubes, farthest first: every face turned
+        towards the camera is filled with _TOP (faces up, lit) or _SIDE (vertical,
+        dark under the cell's overhead lighting); a nearer cube paints over what it
+        hides. Filled at 4 x 4 and sampled at the pixel centres.
+        """
+        u = self.config.unit
+        X = block_pose(t.piece, t.label, pose[0], pose[1], pose[2], u)
+        cam = view.X_TC[:3, 3]
+        cubes = (t.piece.cells_array[:, None, :] + _CORNERS[None]) * u           # body frame
+        p_T = cubes.reshape(-1, 3) @ X[:3, :3].T + X[:3, 3]
+        uu, vv, _ = project(view.intrinsics, view.X_TC, p_T)
+        uv = np.stack([uu - offset[0], vv - offset[1]], axis=1).reshape(len(t.piece.cells), 8, 2)
+        p_T = p_T.reshape(len(t.piece.cells), 8, 3)
+        normals = _FACE_NORMALS @ X[:3, :3].T                                      # in T
+        order = np.argsort(-np.linalg.norm(p_T.mean(axis=1) - cam, axis=1))
+        big = np.zeros((shape[0] * 4, shape[1] * 4), dtype=np.uint8)
+        for c in order:
+            for f, quad in enumerate(_FACES):
+                centre = p_T[c, quad].mean(axis=0)
+                if normals[f] @ (centre - cam) >= 0 or normals[f, 2] < -0.5:
+                    continue
+                poly = np.round((uv[c, quad] * 4 + 1.5) * 4).astype(np.int32)
+                cv2.fillConvexPoly(big, poly, _TOP if normals[f, 2] > 0.5 else _SIDE, lineType=cv2.LINE_8, shift=2)
+        return big[1::4, 1::4]
+
+    def _observed_appearance(self, cls: np.ndarray, k: int, near: np.ndarray) -> np.ndarray:
+        """Appearance classes of the observed pixels: its colour is a lit top face, an
+        unknown (dark) pixel a side face, another block's colour no evidence."""
+        obs = np.full(cls.shape, _OTHER, dtype=np.uint8)
+        obs[cls == BACKGROUND] = _TABLE
+        obs[near & (cls == k)] = _TOP
+        obs[near & (cls == UNKNOWN)] = _SIDE
+        return obs
+
+    def _settle_twins(self, view: View, name: str, k: int, cls: np.ndarray, near: np.ndarray,
+                      results: list, offset) -> tuple[int, tuple[int, ...]]:
+        """Index into `results` of the twin the image supports, and the undecided twins.
+
+        `results[0]` is the best silhouette fit; its footprint twins (fitted too) are
+        compared with it by the appearance each predicts, counted only on the pixels
+        where the two predictions differ, so that the shared outline and the noise on
+        it do not vote. A twin is ruled out only when the winner explains clearly more
+        of those pixels; otherwise it stays an alternative (flagged, never guessed).
+        """
+        cfg = self.config
+        twins = set(self._twins[name].get(results[0][1].label, ()))
+        group = [0] + [i for i, r in enumerate(results) if r[1].label in twins]
+        if len(group) == 1:
+            return 0, ()
+        obs = self._observed_appearance(cls, k, near)
+        apps = {i: self._appearance(view, results[i][1], (results[i][2].x, results[i][2].y, results[i][2].yaw),
+                                    offset, cls.shape) for i in group}
+        counted = obs != _OTHER
+
+        def margin(i, j):
+            differ = (apps[i] != apps[j]) & counted
+            n = int(np.count_nonzero(differ))
+            gain = int(np.count_nonzero(differ & (apps[i] == obs))) - int(np.count_nonzero(differ & (apps[j] == obs)))
+            return gain, n
+
+        # The winner: the twin that beats the others by the most explained pixels.
+        wins = {i: sum(margin(i, j)[0] for j in group if j != i) for i in group}
+        best = max(group, key=lambda i: wins[i])
+        undecided = []
+        for j in group:
+            if j == best:
+                continue
+            gain, n = margin(best, j)
+            log.debug("%s twins %d vs %d: %d of %d differing pixels", name, results[best][1].label,
+                      results[j][1].label, gain, n)
+            if gain < cfg.min_evidence_px or gain < cfg.min_evidence_fraction * n:
+                undecided.append(j)
+        return best, tuple(undecided)
+
     def _silhouette_iou(self, view: View, t: Template, pose, full: np.ndarray, offset) -> float:
         """Overlap of the observed silhouette with the block's projected at `pose`."""
         pred = self._project_silhouette(view, t, pose, offset, full.shape) > 0
@@ -217,8 +353,8 @@ class RgbBlockDetector:
                 break
         return (x, y, yaw)
 
-    def _component(self, view: View, name: str, comp: np.ndarray, background: np.ndarray, offset,
-                   full: np.ndarray):
+    def _component(self, view: View, name: str, k: int, cls: np.ndarray, near: np.ndarray,
+                   background: np.ndarray, offset, full: np.ndarray):
         cfg = self.config
         u = cfg.unit
         outline = self._outline(view, full, background, offset)
@@ -249,23 +385,35 @@ class RgbBlockDetector:
             pose = self._centre_silhouette(view, t, centre0, yaw0, c_obs, offset, full.shape)
             coarse.append((self._silhouette_iou(view, t, pose, full, offset), t, pose))
         coarse.sort(key=lambda r: -r[0])
+        def full_fit(t: Template, pose):
+            edges = self._outlines[(t.piece.name, t.label)]
+            fit = fit_planar_pose(edges, outline.xy, None, outline.normal, pose[0], pose[1], pose[2],
+                                  gates=cfg.gates, observed_level=observed_level_for(t))
+            if fit.ok:
+                results.append((self._silhouette_iou(view, t, (fit.x, fit.y, fit.yaw), full, offset), t, fit))
+
         results = []
         for iou0, t, pose in coarse[:cfg.max_candidates]:
             if iou0 < coarse[0][0] - 0.15:
                 break
-            edges = self._outlines[(t.piece.name, t.label)]
-            fit = fit_planar_pose(edges, outline.xy, None, outline.normal, pose[0], pose[1], pose[2],
-                                  gates=cfg.gates, observed_level=observed_level_for(t))
-            if not fit.ok:
-                continue
-            results.append((self._silhouette_iou(view, t, (fit.x, fit.y, fit.yaw), full, offset), t, fit))
+            full_fit(t, pose)
         if not results:
             return PerceptionIssue("unknown_object", f"view {view.name!r}: the {name}-coloured region at "
                                    f"({centre0[0]:.3f}, {centre0[1]:.3f}) fits no orientation of {name}",
                                    float(centre0[0]), float(centre0[1]))
         results.sort(key=lambda r: -r[0])
+        # Every footprint twin of the best fit competes, fitted from its pose.
+        fitted = {r[1].label for r in results}
+        twins = self._twins[name].get(results[0][1].label, ())
+        by_label = {t.label: t for t in self._templates[name]}
+        best_fit = results[0][2]
+        for label in twins:
+            if label not in fitted:
+                full_fit(by_label[label], (best_fit.x, best_fit.y, best_fit.yaw))
         log.debug("%s: candidates %s", name, [(r[1].label, round(r[0], 3)) for r in results])
-        score, t, fit = results[0]
+        best, undecided = self._settle_twins(view, name, k, cls, near, results, offset)
+        score, t, fit = results[best]
+        twin_labels = set(self._twins[name].get(t.label, ()))
         if score < cfg.min_iou:
             return PerceptionIssue("unknown_object", f"view {view.name!r}: the {name}-coloured region at "
                                    f"({fit.x:.3f}, {fit.y:.3f}) does not look like any orientation of {name} "
@@ -275,7 +423,10 @@ class RgbBlockDetector:
             return PerceptionIssue("unknown_object", f"view {view.name!r}: the {name}-coloured region at "
                                    f"({fit.x:.3f}, {fit.y:.3f}) fits {name} poorly (outline coverage "
                                    f"{fit.coverage:.0%}); touching blocks or an unknown object?", fit.x, fit.y)
-        ties = [r for r in results[1:] if r[0] >= score - cfg.ambiguity_margin]
+        # Undecided twins, and other classes whose silhouettes fit as well.
+        ties = [results[j] for j in undecided] + [
+            r for i, r in enumerate(results) if i != best and r[1].label not in twin_labels
+            and r[0] >= score - cfg.ambiguity_margin]
         label, yaw = wrap_pose(t.piece, t.label, fit.yaw)
         alternatives = tuple(dict.fromkeys(
             (r[1].piece.name, wrap_pose(r[1].piece, r[1].label, r[2].yaw)[0]) for r in ties

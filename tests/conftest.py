@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import itertools
+
+import numpy as np
 import pytest
 
 from soma_drake.core.pieces import PieceSet
@@ -19,3 +22,14 @@ def solo_set(cells, name="solo") -> PieceSet:
     """A piece set of one piece with exactly these cells, so any connected cell set is a
     valid Shape (used to test formats independently of the Soma cell count)."""
     return PieceSet.from_json({name: [list(c) for c in cells]}, name=name)
+
+
+def signed_permutations() -> list[np.ndarray]:
+    """All 48 signed 3x3 permutation matrices, built independently of the library."""
+    out = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1, -1), repeat=3):
+            M = np.zeros((3, 3), dtype=np.int64)
+            M[range(3), perm] = signs
+            out.append(M)
+    return out

@@ -6,6 +6,7 @@ import itertools
 
 import numpy as np
 import pytest
+from conftest import signed_permutations
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -37,14 +38,6 @@ def _rot(axis: int, quarter_turns: int) -> np.ndarray:
     return R
 
 
-def _signed_permutations() -> list[np.ndarray]:
-    out = []
-    for perm in itertools.permutations(range(3)):
-        for signs in itertools.product((1, -1), repeat=3):
-            M = np.zeros((3, 3), dtype=np.int64)
-            M[range(3), perm] = signs
-            out.append(M)
-    return out
 
 
 # -- the 24 rotations -----------------------------------------------------------------
@@ -67,7 +60,7 @@ def test_rotations_are_distinct_integer_orthogonal_with_det_plus_one():
 
 
 def test_rotations_are_exactly_the_proper_signed_permutations():
-    proper = {M.tobytes() for M in _signed_permutations() if round(np.linalg.det(M)) == 1}
+    proper = {M.tobytes() for M in signed_permutations() if round(np.linalg.det(M)) == 1}
     assert {R.tobytes() for R in ROTATIONS} == proper
 
 
@@ -243,7 +236,7 @@ def test_up_face_labels_group_the_24_into_six_families_of_four():
 def test_octahedral_group_has_48_distinct_signed_permutation_matrices():
     assert OCTAHEDRAL_GROUP.shape == (48, 3, 3)
     assert len({M.tobytes() for M in OCTAHEDRAL_GROUP}) == 48
-    assert {M.tobytes() for M in OCTAHEDRAL_GROUP} == {M.tobytes() for M in _signed_permutations()}
+    assert {M.tobytes() for M in OCTAHEDRAL_GROUP} == {M.tobytes() for M in signed_permutations()}
     for M in OCTAHEDRAL_GROUP:
         assert (np.abs(M).sum(axis=0) == 1).all() and (np.abs(M).sum(axis=1) == 1).all()
         assert set(np.unique(M)) <= {-1, 0, 1}

@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import solo_set
+from conftest import signed_permutations, solo_set
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -23,12 +23,6 @@ PAPER_COUNTS = {"cube": 240, "pyramid": 39, "bridge": 13, "bathtub": 79, "apartm
 CUBE = [(x, y, z) for x in range(3) for y in range(3) for z in range(3)]
 
 
-def _signed_permutations():
-    for perm in itertools.permutations(range(3)):
-        for signs in itertools.product((1, -1), repeat=3):
-            M = np.zeros((3, 3), dtype=np.int64)
-            M[range(3), perm] = signs
-            yield M
 
 
 def _norm(cells) -> frozenset:
@@ -40,7 +34,7 @@ def _symmetry_matrices(cells) -> set[bytes]:
     """The test's own symmetry computation: every signed permutation mapping the cells onto
     themselves up to translation."""
     target = _norm(cells)
-    return {M.tobytes() for M in _signed_permutations() if _norm(np.asarray(cells) @ M.T) == target}
+    return {M.tobytes() for M in signed_permutations() if _norm(np.asarray(cells) @ M.T) == target}
 
 
 @st.composite

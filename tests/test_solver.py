@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from conftest import signed_permutations
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -44,17 +45,9 @@ needs_c = pytest.mark.skipif(not compiled_kernel_available(), reason="C exact-co
 # -- the test's independent machinery ----------------------------------------------------------
 
 
-def _signed_permutations() -> list[np.ndarray]:
-    out = []
-    for perm in itertools.permutations(range(3)):
-        for signs in itertools.product((1, -1), repeat=3):
-            M = np.zeros((3, 3), dtype=np.int64)
-            M[range(3), perm] = signs
-            out.append(M)
-    return out
 
 
-_ALL48 = _signed_permutations()
+_ALL48 = signed_permutations()
 _PROPER = [M for M in _ALL48 if round(np.linalg.det(M)) == 1]
 
 

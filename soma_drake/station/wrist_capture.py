@@ -1,0 +1,98 @@
+"""Wrist-camera views from the simulated station: perception's `capture` in simulation.
+
+`soma_drake.perception.pipeline` asks for views as `capture(name, X_TC) -> View`. On
+the simulated station that means: solve the arm's IK so that the wrist camera frame C
+lands at X_TC, put the arm there, and render `cam_wrist.depth_image` (and its colour
+image) through the station's own ports -- the same cameras, models and port names the
+closed loop uses, so nothing here is a second scene. The arm is placed kinematically
+(no dynamics), which is what a settled camera stop before a capture amounts to.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import Context, Diagram
+
+from soma_drake.errors import ConfigError, PlanningError
+from soma_drake.perception.camera import CameraIntrinsics, View
+from soma_drake.perception.render_scene import PIXEL_OFFSET
+from soma_drake.station.arm_ik import ArmIk
+from soma_drake.station.scenario import Scenario
+from soma_drake.station.sim_station import ARM, GRIPPER, station_plant
+
+CAMERA = "cam_wrist"
+
+
+def wrist_intrinsics(scenario: Scenario, camera: str = CAMERA) -> CameraIntrinsics:
+    """Intrinsics of a rendered station camera as perception needs them.
+
+    RenderEngineVtk samples pixel (u, v) half a pixel off Drake's CameraInfo centre
+    (see `soma_drake.perception.render_scene.PIXEL_OFFSET`); a real camera's calibrated
+    intrinsics need no such correction.
+    """
+    try:
+        config = scenario.cameras[camera]
+    except KeyError:
+        raise ConfigError(f"scenario has no camera {camera!r}; it has {sorted(scenario.cameras)}") from None
+    _, depth = config.MakeCameras()
+    intr = CameraIntrinsics.from_camera_info(depth.core().intrinsics())
+    return replace(intr, cx=intr.cx + PIXEL_OFFSET, cy=intr.cy + PIXEL_OFFSET)
+
+
+class StationWristCapture:
+    """Moves the simulated arm so the wrist camera sits at X_TC and renders the view."""
+
+    def __init__(self, station: Diagram, scenario: Scenario, context: Context | None = None):
+        self._station = station
+        self._context = station.CreateDefaultContext() if context is None else context
+        self._plant = station_plant(station)
+        self._plant_context = self._plant.GetMyMutableContextFromRoot(self._context)
+        self._arm = self._plant.GetModelInstanceByName(ARM)
+        self._grasp = self._plant.GetFrameByName("grasp", self._plant.GetModelInstanceByName(GRIPPER))
+        self._ik = ArmIk(scenario)
+        self._intrinsics = wrist_intrinsics(scenario)
+        self._q = np.asarray(scenario.ur5e_initial_q, dtype=float)
+        self._depth_port = station.GetOutputPort(f"{CAMERA}.depth_image")
+        self._rgb_port = station.GetOutputPort(f"{CAMERA}.rgb_image")
+        self._X_WC_port = station.GetOutputPort(f"{CAMERA}.X_WC")
+        # The camera is rigid on the gripper: X_GC, read once from the station itself.
+        self._plant.SetPositions(self._plant_context, self._arm, self._q)
+        X_WG = self._grasp.CalcPoseInWorld(self._plant_context)
+        self._X_GC = X_WG.inverse() @ self._X_WC_port.Eval(self._context)
+        self._X_WT = RigidTransform()  # the station's world frame is the table frame
+
+    @property
+    def context(self) -> Context:
+        return self._context
+
+    @property
+    def q(self) -> np.ndarray:
+        """The arm joint angles of the last capture."""
+        return self._q.copy()
+
+    def _solve_ik(self, X_WG: RigidTransform) -> np.ndarray:
+        """IK from the last configuration; if the local solve fails, from the same
+        configuration with the last wrist joint turned (a camera yaw is mostly q6)."""
+        error = None
+        for dq6 in (0.0, np.pi / 2, -np.pi / 2, np.pi, -np.pi):
+            seed = self._q.copy()
+            seed[5] += dq6
+            try:
+                return self._ik.solve(X_WG, seed)
+            except PlanningError as e:
+                error = e
+        raise error
+
+    def __call__(self, name: str, X_TC) -> View:
+        X_WC = self._X_WT @ RigidTransform(np.asarray(X_TC, dtype=float))
+        X_WG = X_WC @ self._X_GC.inverse()
+        self._q = self._solve_ik(X_WG)
+        self._plant.SetPositions(self._plant_context, self._arm, self._q)
+        depth = np.array(self._depth_port.Eval(self._context).data, dtype=np.float32)[:, :, 0]
+        depth[~np.isfinite(depth)] = 0.0
+        rgb = np.array(self._rgb_port.Eval(self._context).data)[:, :, :3]
+        X_TC_rendered = (self._X_WT.inverse() @ self._X_WC_port.Eval(self._context)).GetAsMatrix4()
+        return View(self._intrinsics, X_TC_rendered, depth=depth, rgb=rgb, name=name)

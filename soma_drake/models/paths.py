@@ -2,12 +2,24 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from pydrake.multibody.parsing import Parser
 
-#: The repository's `models/` directory (holds package.xml of package `soma_drake`).
-MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
+
+def data_dir(name: str) -> Path:
+    """The project's top-level directory `name` (models, diagrams): the repository's
+    own in a source or editable install, else the copy a wheel puts under
+    <prefix>/share/soma_drake."""
+    source = Path(__file__).resolve().parents[2] / name
+    if source.is_dir():
+        return source
+    return Path(sys.prefix) / "share" / "soma_drake" / name
+
+
+#: The `models/` directory (holds package.xml of package `soma_drake`).
+MODELS_DIR = data_dir("models")
 PACKAGE_NAME = "soma_drake"
 UR5E_URL = f"package://{PACKAGE_NAME}/ur5e/ur5e.urdf"
 TABLE_URL = f"package://{PACKAGE_NAME}/table/table.sdf"

@@ -32,9 +32,10 @@ from soma_drake.core.layout import DEFAULT_REACH, DEFAULT_TARGET, BlockPose, Lay
 from soma_drake.core.pieces import DEFAULT_UNIT, SOMA, Piece, PieceSet
 from soma_drake.core.shapes import Shape
 from soma_drake.errors import ConfigError, LayoutError, SomaError
+from soma_drake.models.paths import data_dir
 
 #: Directory of the named scenario files (repo root / diagrams).
-DIAGRAMS_DIR = Path(__file__).resolve().parents[2] / "diagrams"
+DIAGRAMS_DIR = data_dir("diagrams")
 #: The default scenario file and name.
 DEFAULT_FILE = DIAGRAMS_DIR / "sim.yaml"
 DEFAULT_NAME = "default"

@@ -136,3 +136,62 @@ def test_gripper_configs():
         GripperConfig("x", dof=1, tilt_limit=1.0)
     with pytest.raises(ConfigError):
         GripperConfig("x", dof=2, grasp_clearance=-1.0, tilt_limit=1.0)
+
+
+def _overlap_reference(rect, square):
+    """Plain separating-axis test of two convex quads (corners in order)."""
+    for poly in (rect, square):
+        for k in range(4):
+            ex, ey = poly[(k + 1) % 4][0] - poly[k][0], poly[(k + 1) % 4][1] - poly[k][1]
+            ax = (-ey, ex)
+            pa = [p[0] * ax[0] + p[1] * ax[1] for p in rect]
+            pb = [p[0] * ax[0] + p[1] * ax[1] for p in square]
+            if max(pa) < min(pb) or max(pb) < min(pa):
+                return False
+    return True
+
+
+def test_neighbour_hits_match_a_plain_reference():
+    from soma_drake.core.grasps import CONTACT_EPS
+    lay = random_layout(SOMA, 8)
+    index = {n: i for i, n in enumerate(SOMA.names)}
+    nb = Neighbours([(index[b.piece], SOMA[b.piece], b) for b in lay.blocks], lay.unit)
+    rng = np.random.default_rng(0)
+    hits_seen = 0
+    for trial in range(300):
+        b = lay.blocks[trial % len(lay.blocks)]
+        yaw = rng.uniform(-math.pi, math.pi)
+        c, s = math.cos(yaw), math.sin(yaw)
+        X_TF = make_transform(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]),
+                              np.array([b.x + rng.uniform(-0.06, 0.06), b.y + rng.uniform(-0.06, 0.06),
+                                        rng.uniform(0, 0.03)]))
+        boxes = []
+        for _ in range(rng.integers(1, 5)):
+            lo = rng.uniform(-0.04, 0.02, 3)
+            boxes.append((tuple(lo.tolist()), tuple((lo + rng.uniform(0.005, 0.04, 3)).tolist())))
+        skip = int(rng.integers(-1, 7))
+        want = 0
+        for lo, hi in boxes:
+            corners = [(lo[0] + CONTACT_EPS, lo[1] + CONTACT_EPS), (hi[0] - CONTACT_EPS, lo[1] + CONTACT_EPS),
+                       (hi[0] - CONTACT_EPS, hi[1] - CONTACT_EPS), (lo[0] + CONTACT_EPS, hi[1] - CONTACT_EPS)]
+            rect = [(X_TF[0, 0] * x + X_TF[0, 1] * y + X_TF[0, 3], X_TF[1, 0] * x + X_TF[1, 1] * y + X_TF[1, 3])
+                    for x, y in corners]
+            for sq, top, bit in zip(nb.squares.tolist(), nb.tops.tolist(), nb.bits.tolist()):
+                if bit != skip and top > X_TF[2, 3] + lo[2] + CONTACT_EPS and _overlap_reference(rect, sq):
+                    want |= 1 << bit
+        got = nb.hits(X_TF, tuple(boxes), skip)
+        assert got == want, trial
+        hits_seen += want != 0
+    assert hits_seen > 30  # the trials do exercise contacts
+
+
+def test_the_moved_block_is_never_its_own_neighbour():
+    lay = random_layout(SOMA, 4)
+    index = {n: i for i, n in enumerate(SOMA.names)}
+    nb = Neighbours([(index[b.piece], SOMA[b.piece], b) for b in lay.blocks], lay.unit)
+    mp = MovePlanner(TWO_DOF)
+    pl = SOL.placements[0]
+    src = lay.block(pl.piece)
+    for c in mp.grasps(SOMA[pl.piece], src, Target(pl.label, pl.offset, lay.X_TS(CUBE.extent), CellGrid(CUBE.extent)),
+                       nb):
+        assert not c.pickup_block >> index[pl.piece] & 1

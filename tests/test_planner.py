@@ -106,3 +106,55 @@ def test_failures_name_the_stage():
     tiny = GripperConfig("tiny", dof=1, max_opening=0.02)
     with pytest.raises(PlanningError, match="grasp stage"):
         plan_assembly(library_shape("bridge"), random_layout(SOMA, 0), tiny, solutions=_sols("bridge"))
+
+
+def test_best_is_the_optimum_when_a_regrasp_is_needed():
+    # Cube, 2dof, layout 5: no solution has a plan without re-grasps, so the bound
+    # of the re-grasp search (surplus of the cheapest re-grasp) is what is exercised.
+    shape = library_shape("cube")
+    lay = random_layout(SOMA, 5)
+    plan = plan_assembly(shape, lay, "2dof", strategy="best", solutions=_sols("cube"))
+    first = plan_assembly(shape, lay, "2dof", strategy="first", solutions=_sols("cube"))
+    assert plan.regrasps >= 1 and plan.stats.solutions_searched < len(_sols("cube"))
+    from soma_drake.core.grasps import DEFAULT_WEIGHTS, MovePlanner
+    from soma_drake.core.regrasp import find_spots
+    from soma_drake.core.layout import DEFAULT_REACH, is_upright
+    from soma_drake.core.grippers import TWO_DOF
+    assert not any(b.ambiguous or is_upright(SOMA[b.piece], b.label) for b in lay.blocks)
+    spot = find_spots(lay, shape.extent, DEFAULT_REACH, 1, SOMA)[0]
+    ctx = _Context(shape, lay, MovePlanner(TWO_DOF), spot, DEFAULT_WEIGHTS)
+    assert all(_search_solution(ctx, s.placements, False) is None for s in _sols("cube"))
+    costs = [f.cost for s in _sols("cube") if (f := _search_solution(ctx, s.placements, True)) is not None]
+    assert plan.cost == pytest.approx(min(costs))
+    # Without any direct plan, `first` also takes the cheapest plan with re-grasps.
+    assert first.cost == pytest.approx(min(costs))
+
+
+@pytest.mark.parametrize("gripper", ["2dof", "1dof"])
+def test_vectorised_move_bounds_equal_the_cheapest_candidates(gripper):
+    import math
+    from soma_drake.core.grasps import CostWeights, MovePlanner
+    from soma_drake.core.grippers import gripper_config
+    from soma_drake.core.planner import _direct_bounds, _solution_index
+    for name, seed, weights in (("cube", 3, None), ("bridge", 7, CostWeights(k_width=10, k_yaw=300)),
+                                ("stair", 2, None)):
+        shape = library_shape(name)
+        lay = random_layout(SOMA, seed)
+        w = weights or CostWeights()
+        ctx = _Context(shape, lay, MovePlanner(gripper_config(gripper), w), None, w)
+        _, reps, _ = _solution_index(_sols(name))
+        got = _direct_bounds(ctx, _sols(name), reps)
+        want = [ctx.direct(p)[0].cost if ctx.direct(p) else math.inf for p in reps]
+        assert list(got) == want  # exactly: the same sums in the same order
+
+
+def test_prepare_does_not_change_plans():
+    from soma_drake.core.planner import prepare
+    shape = library_shape("stair")
+    lay = random_layout(SOMA, 5)
+    cold = [plan_assembly(shape, lay, "1dof", strategy=s, solutions=_sols("stair")) for s in ("first", "best")]
+    prepare(shape, "1dof", _sols("stair"))
+    warm = [plan_assembly(shape, lay, "1dof", strategy=s) for s in ("first", "best")]
+    for a, b in zip(cold, warm):
+        assert b.cost == pytest.approx(a.cost) and b.sequence == a.sequence
+        check_plan(b)

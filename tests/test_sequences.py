@@ -85,3 +85,25 @@ def test_bridge_has_solutions_without_any_stable_order():
     shape = library_shape("bridge")
     feasible = [AssemblyGraph(shape, s.placements).can_finish(0) for s in solve(shape).solutions]
     assert any(feasible) and not all(feasible)
+
+
+@pytest.mark.parametrize("name", ["bridge", "apartment"])
+def test_tabulated_tables_match_the_definitions(name):
+    shape = library_shape(name)
+    for sol in solve(shape).solutions[:6]:
+        fresh = AssemblyGraph(shape, sol.placements, stability_cache={})
+        graph = AssemblyGraph(shape, sol.placements)
+        graph.tabulate()
+        builds = [0]
+        seen = {0}
+        while builds:
+            b = builds.pop()
+            # next_pieces: not placed, nothing placed above it, and the result stands.
+            want = tuple(i for i in range(fresh.n) if not b >> i & 1 and fresh.can_lower(i, b)
+                         and fresh.is_stable(b | 1 << i))
+            assert graph.next_pieces(b) == want
+            assert graph.viable_next(b) == tuple(i for i in want if fresh.can_finish(b | 1 << i))
+            for i in want:
+                if b | 1 << i not in seen:
+                    seen.add(b | 1 << i)
+                    builds.append(b | 1 << i)

@@ -5,13 +5,20 @@ checks every plan with the independent checker and prints per shape the mean of 
 Table 1-2 rows, the mean and worst planning time of each strategy, and how many
 layouts needed re-grasps. The first layout of each shape is also timed cold (before
 `planner.prepare` filled the layout-independent tables) and reported separately.
+
+`--json OUT` writes every plan's cost, solution, order and time; `--compare OLD`
+reports the plans whose cost or chosen solution differ from such a file (a
+regression check for planner changes: costs must match, solutions may only differ
+between plans of equal cost).
 """
 
 from __future__ import annotations
 
+import json
 import math
 import statistics
 import time
+from pathlib import Path
 
 from soma_drake.core.checker import check_plan
 from soma_drake.core.layout import random_layout
@@ -35,6 +42,8 @@ def add_arguments(p) -> None:
     p.add_argument("--upright", action="store_true",
                    help="let random blocks stand upright (demo-like, forces pre-positioning)")
     p.add_argument("--no-analyze", action="store_true", help="skip checking all solutions (faster)")
+    p.add_argument("--json", metavar="OUT", help="write every plan's cost, solution, order and time to OUT")
+    p.add_argument("--compare", metavar="OLD", help="compare costs and solutions with a file written by --json")
 
 
 def _fmt(v, nd=1):
@@ -54,6 +63,7 @@ def _median(values):
 
 def run(args) -> int:
     shapes = args.shapes or list(library_names())
+    records: dict[str, dict] = {}
     seeds = range(args.seed0, args.seed0 + args.seeds)
     failures = 0
     t0 = time.perf_counter()
@@ -68,9 +78,12 @@ def run(args) -> int:
         for name in shapes:
             shape = library_shape(name)
             solve(shape)  # the solver's own per-shape tables, built once per process
-            t = time.perf_counter()
-            sols = solve(shape).solutions
-            solve_ms = (time.perf_counter() - t) * 1e3
+            times = []
+            for _ in range(5):  # the best of five: one sample can catch a busy core
+                t = time.perf_counter()
+                sols = solve(shape).solutions
+                times.append(time.perf_counter() - t)
+            solve_ms = min(times) * 1e3
             # Cold: the first plan before any table for this shape exists.
             t = time.perf_counter()
             try:
@@ -104,6 +117,10 @@ def run(args) -> int:
                         print(f"  {name} seed {seed} {strategy}: CHECK FAILED: {e}")
                         failures += 1
                     plans[strategy] = plan
+                    records[f"{gname}/{name}/{seed}/{strategy}"] = {
+                        "cost": plan.cost, "ms": ms, "regrasps": plan.regrasps,
+                        "placements": [[p.piece, p.label, list(p.offset)] for p in plan.placements],
+                        "sequence": list(plan.sequence)}
                 if "first" in plans:
                     regrasp_layouts += plans["first"].regrasps > 0
                     st = plans["first"].stats
@@ -128,4 +145,27 @@ def run(args) -> int:
           "rg-lay = layouts whose 'first' plan has re-grasps")
     print(f"\nall plans checked by the independent checker; {failures} failures; "
           f"benchmark took {time.perf_counter() - t0:.0f} s")
+    if args.json:
+        Path(args.json).write_text(json.dumps(records, indent=1) + "\n")
+    if args.compare:
+        failures += _compare(json.loads(Path(args.compare).read_text()), records)
     return 1 if failures else 0
+
+
+def _compare(old: dict, new: dict) -> int:
+    """Prints the plans whose cost differs (counted as failures) or whose solution or
+    order differs at equal cost (reported only)."""
+    bad = other = 0
+    for key, a in old.items():
+        b = new.get(key)
+        if b is None:
+            continue
+        if not math.isclose(a["cost"], b["cost"], rel_tol=1e-9, abs_tol=1e-6):
+            print(f"  {key}: cost {a['cost']:.3f} -> {b['cost']:.3f}")
+            bad += 1
+        elif a["placements"] != b["placements"] or a["sequence"] != b["sequence"]:
+            print(f"  {key}: same cost, other {'solution' if a['placements'] != b['placements'] else 'order'}")
+            other += 1
+    common = sum(k in new for k in old)
+    print(f"compared {common} plans with the old file: {bad} cost changes, {other} equal-cost alternatives")
+    return bad

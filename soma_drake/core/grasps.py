@@ -97,7 +97,7 @@ class Grasp:
     dyaw: float  # wrist yaw change between pickup and release
     cost: float
     release_block: int  # target-grid cells the gripper sweeps at release
-    pickup_block: int  # bit i set: table block i is hit at pickup or at release
+    pickup_block: int  # bit i set: table block i (not the moved one) is hit at pickup or at release
 
     def free(self, occupied: int, on_table: int) -> bool:
         """True when neither the placed cells nor the blocks still on the table block it."""
@@ -194,62 +194,150 @@ def _swept_mask(ex: int, ey: int, ez: int, boxes) -> int:
 
 
 class Neighbours:
-    """Blocks on the table that a pickup might hit: column squares and their tops."""
+    """Blocks on the table that a pickup might hit: column squares and their tops.
+
+    The block being moved is never its own neighbour: `hits(..., skip=bit)` leaves it
+    out (`bit_of` maps piece names to their bits).
+    """
 
     def __init__(self, items: Sequence[tuple[int, Piece, BlockPose]], unit: float):
         self.unit = unit
-        squares, tops, bits = [], [], []
+        self.items = tuple(items)
+        self.bit_of = {piece.name: bit for bit, piece, _ in self.items}
+        # Per block a circle (centre, radius) holding every column square's bounding
+        # circle, and its top: the quick all-clear of `hits` in plain Python. Most
+        # grasps are far from every neighbour, so the squares themselves are only
+        # built on the first near miss.
+        self.blocks = []
+        for bit, piece, pose in self.items:
+            sx, sy, sz = _footprint_size(piece, pose.label, unit)
+            r = math.hypot(sx, sy) / 2 + unit * 0.7072 + 1e-6
+            self.blocks.append((bit, pose.x, pose.y, r, sz + 1e-9))
+        self._arrays = None
+        self.cache: dict = {}  # grasp geometry -> mask of the blocks hit
+
+    @property
+    def squares(self) -> np.ndarray:
+        """(m, 4, 2) corners, in order, of the unit squares of every block's columns."""
+        return self._columns()[0]
+
+    @property
+    def tops(self) -> np.ndarray:
+        """(m,) top z of each column."""
+        return self._columns()[1]
+
+    @property
+    def bits(self) -> np.ndarray:
+        """(m,) block bit of each column."""
+        return self._columns()[2]
+
+    @property
+    def centres(self) -> np.ndarray:
+        """(m, 2) centre of each column's square."""
+        return self._columns()[3]
+
+    def _columns(self):
+        if self._arrays is not None:
+            return self._arrays
+        unit = self.unit
+        xs, ys, cs, ss, tops, bits = [], [], [], [], [], []
         half = unit / 2
-        for bit, piece, pose in items:
+        for bit, piece, pose in self.items:
             X = pose.X_TB(piece, unit)
-            c = (piece.cells_array + 0.5) * unit @ X[:3, :3].T + X[:3, 3]
+            c = ((piece.cells_array + 0.5) * unit @ X[:3, :3].T + X[:3, 3]).tolist()
             cols: dict[tuple, float] = {}
             for q in c:
                 key = (round(q[0], 6), round(q[1], 6))
                 cols[key] = max(cols.get(key, 0.0), q[2] + half)
             c_, s_ = math.cos(pose.yaw), math.sin(pose.yaw)
-            local = np.array([[-half, -half], [half, -half], [half, half], [-half, half]]) @ np.array([[c_, -s_], [s_, c_]]).T
             for (x, y), top in cols.items():
-                squares.append(local + np.array([x, y]))
+                xs.append(x)
+                ys.append(y)
+                cs.append(c_)
+                ss.append(s_)
                 tops.append(top)
                 bits.append(bit)
-        self.squares = np.array(squares).reshape(-1, 4, 2)
-        self.tops = np.array(tops)
-        self.bits = np.array(bits, dtype=np.int64)
-        self.centres = self.squares.mean(axis=1) if len(squares) else np.zeros((0, 2))
-        self.cache: dict = {}  # (pickup yaw quarter, p_OG, opening) -> mask, per source block
+        # Each column's unit square, turned by its block's yaw: corners in order.
+        local = np.array([[-half, -half], [half, -half], [half, half], [-half, half]])
+        cs_, ss_ = np.array(cs)[:, None], np.array(ss)[:, None]
+        squares = np.stack([local[:, 0] * cs_ - local[:, 1] * ss_ + np.array(xs)[:, None],
+                            local[:, 0] * ss_ + local[:, 1] * cs_ + np.array(ys)[:, None]],
+                           axis=2).reshape(-1, 4, 2)
+        centres = squares.mean(axis=1) if len(tops) else np.zeros((0, 2))
+        self._arrays = (squares, np.array(tops, dtype=float), np.array(bits, dtype=np.int64), centres)
+        return self._arrays
 
-    def hits(self, X_TF: np.ndarray, boxes_F) -> int:
-        """Bitmask of the neighbours that gripper boxes (lo, hi) given in a frame F with
-        vertical z (X_TF a yaw and a translation), swept down from above, hit."""
-        if not len(self.tops):
+    def hits(self, X_TF: np.ndarray, boxes_F, skip: int = -1) -> int:
+        """Bitmask of the neighbours but block `skip` that gripper boxes (lo, hi) given
+        in a frame F with vertical z (X_TF a yaw and a translation), swept down from
+        above, hit."""
+        if not self._maybe_hits(X_TF, boxes_F, skip):
             return 0
-        mask = 0
         R2 = X_TF[:2, :2]
-        # One vectorised bound for all boxes: most grasps are far from every neighbour.
+        # One vectorised bound for all boxes and squares: a square farther than the
+        # box's circumradius plus its own, or lower than the box, cannot be hit (most
+        # grasps are far from every neighbour).
         b = np.array(boxes_F)  # (k, 2, 3)
         cen = (b[:, 0, :2] + b[:, 1, :2]) / 2 @ R2.T + X_TF[:2, 3]
         rad = np.hypot(b[:, 1, 0] - b[:, 0, 0], b[:, 1, 1] - b[:, 0, 1]) / 2 + self.unit * 0.7072
         d2 = ((self.centres[None] - cen[:, None]) ** 2).sum(axis=2)
         near = (d2 < (rad ** 2)[:, None]) & (self.tops[None] > X_TF[2, 3] + b[:, 0, 2][:, None] + CONTACT_EPS)
-        if not near.any():
+        if skip >= 0:
+            near &= (self.bits != skip)[None]
+        bi, si = np.nonzero(near)
+        if not len(bi):
             return 0
-        for bi, (lo, hi) in enumerate(boxes_F):
-            if not near[bi].any():
-                continue
-            # Cheap bound first: squares farther than the box's circumradius plus theirs.
-            c = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2]) @ R2.T + X_TF[:2, 3]
-            r = math.hypot(hi[0] - lo[0], hi[1] - lo[1]) / 2 + self.unit * 0.7072
-            d2 = ((self.centres - c) ** 2).sum(axis=1)
-            sel = (d2 < r * r) & (self.tops > X_TF[2, 3] + lo[2] + CONTACT_EPS)
-            if not sel.any():
-                continue
-            rect = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
-            rect = _shrink(rect, CONTACT_EPS) @ R2.T + X_TF[:2, 3]
-            hit = _sat_overlap(rect, self.squares[sel])
-            for b in self.bits[sel][hit]:
-                mask |= 1 << int(b)
+        # Exact test of the remaining (box, square) pairs at once, separating axes.
+        lo, hi = b[bi, 0, :2], b[bi, 1, :2]  # (P, 2)
+        rect = np.stack([lo, np.stack([hi[:, 0], lo[:, 1]], 1), hi, np.stack([lo[:, 0], hi[:, 1]], 1)], 1)
+        c = rect.mean(axis=1, keepdims=True)
+        v = rect - c
+        rect = (c + v - np.sign(v) * CONTACT_EPS) @ R2.T + X_TF[:2, 3]
+        hit = _sat_pairs(rect, self.squares[si])
+        mask = 0
+        for bit in set(self.bits[si[hit]].tolist()):
+            mask |= 1 << bit
         return mask
+
+
+    def _maybe_hits(self, X_TF: np.ndarray, boxes_F, skip: int) -> bool:
+        """False when no box can come near any block (a superset of the exact test's
+        first bound): most grasps are far from every neighbour, and this costs no
+        NumPy call."""
+        (r00, r01, tx), (r10, r11, ty), (_, _, tz) = X_TF[:3, [0, 1, 3]].tolist()
+        for bx, by, br, bz in _box_circles(boxes_F):
+            x = r00 * bx + r01 * by + tx
+            y = r10 * bx + r11 * by + ty
+            z = tz + bz + CONTACT_EPS
+            for bit, cx, cy, r, top in self.blocks:
+                if bit != skip and top > z and (x - cx) ** 2 + (y - cy) ** 2 < (br + r) ** 2:
+                    return True
+        return False
+
+
+@lru_cache(maxsize=4096)
+def _footprint_size(piece: Piece, label: int, unit: float) -> tuple[float, float, float]:
+    """Size (x, y, z), metres, of the bounding box of `piece` resting in orientation
+    `label` (before its yaw)."""
+    cells = piece.oriented_cells(label)
+    return tuple(float(v) * unit for v in (cells.max(axis=0) + 1))
+
+
+@lru_cache(maxsize=200000)
+def _box_circles(boxes_F) -> tuple:
+    """(centre x, centre y, circumradius in xy, bottom z) of each box (lo, hi)."""
+    return tuple(((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, math.hypot(hi[0] - lo[0], hi[1] - lo[1]) / 2, lo[2])
+                 for lo, hi in boxes_F)
+
+
+def _sat_pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """For pairs of (4, 2) rectangles a[i], b[i] (corners in order), True when they
+    overlap: the separating-axis test, whose axes for rectangles are their edges."""
+    axes = np.stack([a[:, 1] - a[:, 0], a[:, 3] - a[:, 0], b[:, 1] - b[:, 0], b[:, 3] - b[:, 0]], 1)  # (P, 4, 2)
+    pa = np.einsum("pkd,pad->pak", a, axes)  # (P, 4 axes, 4 corners)
+    pb = np.einsum("pkd,pad->pak", b, axes)
+    sep = (pb.max(axis=2) < pa.min(axis=2)) | (pb.min(axis=2) > pa.max(axis=2))
+    return ~sep.any(axis=1)
 
 
 @lru_cache(maxsize=200000)
@@ -263,28 +351,6 @@ def _boxes_in_frame(gripper: GripperConfig, R_key: bytes, p_units: tuple, openin
         pts = corners @ R.T + p
         out.append((tuple(pts.min(axis=0).tolist()), tuple(pts.max(axis=0).tolist())))
     return tuple(out)
-
-
-def _shrink(rect: np.ndarray, d: float) -> np.ndarray:
-    c = rect.mean(axis=0)
-    v = rect - c
-    return c + v - np.sign(v) * d
-
-
-def _sat_overlap(rect: np.ndarray, squares: np.ndarray) -> np.ndarray:
-    """For each (4, 2) convex quad in `squares`, True when it overlaps `rect`."""
-    out = np.ones(len(squares), dtype=bool)
-    axes = [rect[1] - rect[0], rect[3] - rect[0]]
-    sq_axes = [squares[:, 1] - squares[:, 0], squares[:, 3] - squares[:, 0]]
-    for a in axes:
-        pr = rect @ a
-        ps = squares @ a
-        out &= ~((ps.max(axis=1) < pr.min()) | (ps.min(axis=1) > pr.max()))
-    for a in sq_axes:
-        pr = np.einsum("kd,nd->nk", rect, a)
-        ps = np.einsum("nkd,nd->nk", squares, a)
-        out &= ~((ps.max(axis=1) < pr.min(axis=1)) | (ps.min(axis=1) > pr.max(axis=1)))
-    return out
 
 
 _SHARED_CACHES: dict = {}
@@ -305,6 +371,7 @@ class MovePlanner:
         # planners of the same gripper (the paper's pre-calculated transform lists).
         caches = _SHARED_CACHES.setdefault((gripper, unit), ({}, {}, {}, {}))
         self._int_cache, self._combo_cache, self._rel_cache, self._pick_cache = caches
+        self._cost_cache = _SHARED_CACHES.setdefault((gripper, unit, weights), {})
 
     def grasps(self, piece: Piece, source: BlockPose, target: Target,
                neighbours: Neighbours | None = None) -> list["Candidate"]:
@@ -312,38 +379,66 @@ class MovePlanner:
 
         Candidates carry cost and blocking masks; `Candidate.grasp()` builds the poses.
         """
-        w = self.weights
-        tyaw = _yaw_of(target.X_TF[:3, :3])
+        items = self._integer_candidates(piece, source.label, target.label, tuple(target.offset), target.grid)
+        if not items:
+            return []
+        fixed, dq = self._cost_lists(items)
+        # The wrist yaw change takes one of 7 values (quarter turns dq = -3..3 between
+        # release and pickup on top of the layout's yaw difference): 7 wraps, not one
+        # per candidate.
+        base = _yaw_of(target.X_TF[:3, :3]) - source.yaw
         half_pi = math.pi / 2
-        k_fixed = w.k_width, w.k_pickup_pitch * half_pi, w.k_release_pitch * half_pi, w.k_yaw
-        base = tyaw - source.yaw
-        out: list[Candidate] = []
-        for item in self._integer_candidates(piece, source.label, target.label, tuple(target.offset), target.grid):
-            dyaw = _wrap(base + (item[1] - item[3]) * half_pi)
-            cost = (k_fixed[0] * item[9] + k_fixed[1] * abs(item[4]) + k_fixed[2] * abs(item[2])
-                    + k_fixed[3] * abs(dyaw))
-            out.append(Candidate(self, piece, source, target, item, dyaw, cost, item[11], neighbours))
-        out.sort(key=lambda c: c.cost)
-        return out
+        dyaws = [_wrap(base + q * half_pi) for q in range(-3, 4)]
+        k_yaw = self.weights.k_yaw
+        yaw_costs = [k_yaw * abs(d) for d in dyaws]
+        costs = [f + yaw_costs[q] for f, q in zip(fixed, dq)]
+        return [Candidate(self, piece, source, target, items[j], dyaws[dq[j]], costs[j], items[j][11], neighbours)
+                for j in sorted(range(len(items)), key=costs.__getitem__)]
+
+    def _cost_lists(self, items: tuple) -> tuple[list[float], list[int]]:
+        """`_cost_parts` as Python lists (cheaper than NumPy for a few dozen items)."""
+        hit = self._cost_cache.get(("lists", id(items)))
+        if hit is not None and hit[0] is items:
+            return hit[1], hit[2]
+        fixed, dq = self._cost_parts(items)
+        r = (items, fixed.tolist(), dq.tolist())
+        self._cost_cache[("lists", id(items))] = r
+        return r[1], r[2]
+
+    def _cost_parts(self, items: tuple) -> tuple[np.ndarray, np.ndarray]:
+        """The layout-independent part of each candidate's cost (width and pitches, the
+        same sum in the same order as before the yaw term is added) and the index
+        dq + 3 of its quarter-turn difference; cached per candidate table."""
+        hit = self._cost_cache.get(id(items))
+        if hit is not None and hit[0] is items:
+            return hit[1], hit[2]
+        w = self.weights
+        k0, k1, k2 = w.k_width, w.k_pickup_pitch * (math.pi / 2), w.k_release_pitch * (math.pi / 2)
+        fixed = np.array([k0 * it[9] + k1 * abs(it[4]) + k2 * abs(it[2]) for it in items])
+        dq = np.array([it[1] - it[3] + 3 for it in items], dtype=np.int64)
+        self._cost_cache[id(items)] = (items, fixed, dq)
+        return fixed, dq
 
     def table_hits(self, c: "Candidate") -> int:
         """Bitmask of the table blocks (of `c.neighbours`) the gripper hits at pickup, or
         with a lateral wrist at release; cached per block and grasp geometry."""
         nb = c.neighbours
-        if nb is None or not len(nb.tops):
+        if nb is None or not nb.blocks:
             return 0
         g, unit = self.gripper, self.unit
         l1, k, rp, kp, tp, tilt_rel, p_FP, p_FG, p_OG, width, opening, _ = c.item
-        key = (c.source, kp, p_OG, opening)
+        skip = nb.bit_of.get(c.piece.name, -1)
+        key = (c.source, kp, p_OG, opening, skip)
         pb = nb.cache.get(key)
         if pb is None:
-            pb = nb.hits(_X_TO0(c.piece, c.source, unit), _boxes_in_frame(g, _RZ[kp].tobytes(), p_OG, opening, unit))
+            pb = nb.hits(_X_TO0(c.piece, c.source, unit), _boxes_in_frame(g, _RZ[kp].tobytes(), p_OG, opening, unit),
+                         skip)
             nb.cache[key] = pb
         R_FG = _RZ[k] if g.can_tilt else _RZ[k] @ _RY[rp]
-        key = (c.target.X_TF.tobytes(), R_FG.tobytes(), p_FG, opening)
+        key = (c.target.X_TF.tobytes(), R_FG.tobytes(), p_FG, opening, skip)
         rb = nb.cache.get(key)
         if rb is None:
-            rb = nb.hits(c.target.X_TF, _boxes_in_frame(g, R_FG.tobytes(), p_FG, opening, unit))
+            rb = nb.hits(c.target.X_TF, _boxes_in_frame(g, R_FG.tobytes(), p_FG, opening, unit), skip)
             nb.cache[key] = rb
         return pb | rb
 
@@ -496,7 +591,8 @@ class Candidate:
 
     @property
     def pickup_block(self) -> int:
-        """Bit i set: table block i is hit at pickup or (lateral wrist) at release."""
+        """Bit i set: table block i (never the moved block itself) is hit at pickup or
+        (lateral wrist) at release."""
         if self._pickup_block is None:
             self._pickup_block = self.planner.table_hits(self)
         return self._pickup_block
@@ -511,18 +607,27 @@ class Candidate:
         """The full grasp with its pickup and release poses."""
         l1, k, rp, kp, tp, tilt_rel, p_FP, p_FG, p_OG, width, opening, release_block = self.item
         unit = self.planner.unit
-        g = self.planner.gripper
-        R_FP = _RZ[k] @ _RY[rp]
-        R_FG = _RZ[k] if g.can_tilt else R_FP
-        X_FG = make_transform(R_FG.astype(float), np.array(p_FG) * unit)
-        X_OG = make_transform(_RZ[kp].astype(float), np.array(p_OG) * unit)
-        X_FP = make_transform(R_FP.astype(float), np.array(p_FP) * unit)
-        X_FB1 = placement_pose(self.piece, l1, self.target.offset, unit)
+        X_FG, X_OG, X_PB = _grasp_frames(self.planner.gripper.can_tilt, self.piece, self.item[:9],
+                                         tuple(self.target.offset), unit)
         return Grasp(self.piece.name, l1, width, opening,
                      _X_TO0(self.piece, self.source, unit) @ X_OG, tp * math.pi / 2,
                      self.target.X_TF @ X_FG, tilt_rel * math.pi / 2,
-                     np.linalg.inv(X_FP) @ X_FB1, rp * math.pi / 2, self.dyaw, self.cost,
+                     X_PB.copy(), rp * math.pi / 2, self.dyaw, self.cost,
                      self.release_block, self.pickup_block)
+
+
+@lru_cache(maxsize=100000)
+def _grasp_frames(can_tilt: bool, piece: Piece, item: tuple, offset: tuple, unit: float):
+    """The layout-independent frames of a grasp: X_FG (gripper in the target frame F),
+    X_OG (gripper in the source block's O0 frame) and X_PB (block in the pad frame).
+    Read only: callers compose them with the layout's frames."""
+    l1, k, rp, kp, _, _, p_FP, p_FG, p_OG = item
+    R_FP = _RZ[k] @ _RY[rp]
+    R_FG = _RZ[k] if can_tilt else R_FP
+    X_FG = make_transform(R_FG.astype(float), np.array(p_FG) * unit)
+    X_OG = make_transform(_RZ[kp].astype(float), np.array(p_OG) * unit)
+    X_FP = make_transform(R_FP.astype(float), np.array(p_FP) * unit)
+    return X_FG, X_OG, np.linalg.inv(X_FP) @ placement_pose(piece, l1, offset, unit)
 
 
 def _runs(cells: np.ndarray, axis: int) -> list[tuple[np.ndarray, int]]:

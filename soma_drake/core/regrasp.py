@@ -128,6 +128,22 @@ class Regrasp:
         return best
 
 
+def moves_to_spot(planner: MovePlanner, piece: Piece, source: BlockPose, spot: Spot,
+                  neighbours: Neighbours, cache: dict | None = None) -> dict[int, list[Candidate]]:
+    """The first moves of a re-grasp: per label of the block lying at `spot` in a stable
+    orientation, its candidates from `source`, cheapest first (cached in `cache`)."""
+    key = (piece.name, source, spot)
+    by_label = None if cache is None else cache.get(key)
+    if by_label is None:
+        by_label = {}
+        for cls in piece.stable_classes():
+            for c in planner.grasps(piece, source, spot.target(piece, cls[0], planner.unit), neighbours):
+                by_label.setdefault(c.item[0], []).append(c)
+        if cache is not None:
+            cache[key] = by_label
+    return by_label
+
+
 def plan_regrasp(planner: MovePlanner, piece: Piece, source: BlockPose, target: Target,
                  spot: Spot, neighbours: Neighbours, first_moves: dict | None = None) -> Regrasp | None:
     """All two-move options through a stable orientation at `spot` (Algorithm 4);
@@ -135,15 +151,7 @@ def plan_regrasp(planner: MovePlanner, piece: Piece, source: BlockPose, target: 
 
     `first_moves` caches the moves onto the spot, which do not depend on the target.
     """
-    key = (piece.name, source, spot)
-    by_label = None if first_moves is None else first_moves.get(key)
-    if by_label is None:
-        by_label = {}
-        for cls in piece.stable_classes():
-            for c in planner.grasps(piece, source, spot.target(piece, cls[0], planner.unit), neighbours):
-                by_label.setdefault(c.item[0], []).append(c)
-        if first_moves is not None:
-            first_moves[key] = by_label
+    by_label = moves_to_spot(planner, piece, source, spot, neighbours, first_moves)
     options = []
     lb = math.inf
     for label, first in by_label.items():

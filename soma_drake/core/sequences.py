@@ -116,6 +116,8 @@ class AssemblyGraph:
         self._stable: dict[int, bool] = {0: True}
         self._shared = stability_cache if stability_cache is not None else _STABILITY_CACHE
         self._finish: dict[int, bool] = {}
+        self._next: dict[int, tuple[int, ...]] = {}
+        self._viable: dict[int, tuple[int, ...]] = {}
 
     def occupied(self, build: int) -> int:
         """Cell mask of the pieces in `build`."""
@@ -149,11 +151,23 @@ class AssemblyGraph:
             self._stable[build] = s
         return s
 
-    def next_pieces(self, build: int) -> list[int]:
+    def next_pieces(self, build: int) -> tuple[int, ...]:
         """Pieces that can be added to `build` next: lowerable, and the result stable."""
-        occ = self.occupied(build)
-        return [i for i in range(self.n)
-                if not build >> i & 1 and not self.above_mask[i] & occ and self.is_stable(build | 1 << i)]
+        r = self._next.get(build)
+        if r is None:
+            occ = self.occupied(build)
+            r = tuple(i for i in range(self.n)
+                      if not build >> i & 1 and not self.above_mask[i] & occ and self.is_stable(build | 1 << i))
+            self._next[build] = r
+        return r
+
+    def viable_next(self, build: int) -> tuple[int, ...]:
+        """The `next_pieces` of `build` after which the shape can still be completed."""
+        r = self._viable.get(build)
+        if r is None:
+            r = self._viable[build] = tuple(i for i in self.next_pieces(build)
+                                            if self.can_finish(build | 1 << i))
+        return r
 
     def can_finish(self, build: int) -> bool:
         """True when some order of the remaining pieces completes the shape from `build`."""
@@ -164,6 +178,19 @@ class AssemblyGraph:
             r = any(self.can_finish(build | 1 << i) for i in self.next_pieces(build))
             self._finish[build] = r
         return r
+
+    def tabulate(self) -> None:
+        """Fills the tables of every build reachable from the empty one (layout
+        independent: the planner's `prepare` calls it so that plans only look up)."""
+        todo, seen = [0], {0}
+        while todo:
+            b = todo.pop()
+            self.viable_next(b)
+            for i in self.next_pieces(b):
+                nb = b | 1 << i
+                if nb not in seen:
+                    seen.add(nb)
+                    todo.append(nb)
 
     def sequences(self, limit: int | None = None) -> Iterator[tuple[int, ...]]:
         """Every feasible assembly order (piece indices), depth first, at most `limit`."""

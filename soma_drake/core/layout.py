@@ -304,6 +304,7 @@ def validate_layout(layout: Layout, shape, *, reach: ReachArea = DEFAULT_REACH,
     if not reach.contains(target):
         raise LayoutError(f"target area of {shape.name!r} at ({layout.target_x:.3f}, {layout.target_y:.3f}) "
                           f"is out of reach ({reach})")
+    target_c, target_r = _bounding_circle(target)
     feet = []
     for b in layout.blocks:
         piece = pieces[b.piece]
@@ -312,9 +313,14 @@ def validate_layout(layout: Layout, shape, *, reach: ReachArea = DEFAULT_REACH,
         foot = block_footprint(piece, b, layout.unit)
         if not reach.contains(foot):
             raise LayoutError(f"block {b.piece} at ({b.x:.3f}, {b.y:.3f}) is out of reach")
-        if polygon_distance(foot, target) < margin - 1e-9 or _convex_overlap(foot, target):
-            raise LayoutError(f"block {b.piece} at ({b.x:.3f}, {b.y:.3f}) lies within {margin:.3f} m "
-                              f"of the target area")
+        c, r = _bounding_circle(foot)
+        # Bounding circles farther apart than the margin: no polygon test needed.
+        if math.hypot(c[0] - target_c[0], c[1] - target_c[1]) - r - target_r < margin - 1e-9:
+            # polygon_distance is 0 for overlapping polygons, so with a positive margin
+            # it also catches an overlap.
+            if polygon_distance(foot, target) < margin - 1e-9 or (margin <= 0 and _convex_overlap(foot, target)):
+                raise LayoutError(f"block {b.piece} at ({b.x:.3f}, {b.y:.3f}) lies within {margin:.3f} m "
+                                  f"of the target area")
         feet.append((b, piece, foot))
     for i, (bi, pi, fi) in enumerate(feet):
         for bj, pj, fj in feet[i + 1:]:
@@ -322,6 +328,13 @@ def validate_layout(layout: Layout, shape, *, reach: ReachArea = DEFAULT_REACH,
                 continue  # footprints are at most 3 x 3 cells: they cannot touch
             if _convex_overlap(fi, fj) and _cells_overlap(pi, bi, pj, bj, layout.unit):
                 raise LayoutError(f"blocks {bi.piece} and {bj.piece} overlap")
+
+
+def _bounding_circle(poly: np.ndarray) -> tuple[tuple[float, float], float]:
+    """(centre, radius) of a circle around a polygon's vertices (centred on their mean)."""
+    cx, cy = poly.mean(axis=0).tolist()
+    r = max(math.hypot(x - cx, y - cy) for x, y in poly.tolist())
+    return (cx, cy), r
 
 
 def _cells_overlap(pa: Piece, a: BlockPose, pb: Piece, b: BlockPose, unit: float) -> bool:

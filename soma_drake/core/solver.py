@@ -27,7 +27,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Iterator, Sequence
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 
@@ -130,6 +130,46 @@ class Solution:
         return f"Solution({body})"
 
 
+class SolutionList(Sequence):
+    """The solutions of one solve, stored as one (S, n_pieces) array of placement ids;
+    `Solution` objects are made on access (a solve of the tower finds 1400)."""
+
+    __slots__ = ("_table", "_ids")
+
+    def __init__(self, table: "PlacementTable | None", ids: np.ndarray):
+        self._table = table
+        self._ids = ids
+
+    def __len__(self) -> int:
+        return len(self._ids)
+
+    def __getitem__(self, index):
+        if isinstance(index, slice):
+            return tuple(Solution(self._table, row) for row in self._ids[index].tolist())
+        return Solution(self._table, self._ids[index].tolist())
+
+    def __iter__(self):
+        table = self._table
+        return (Solution(table, row) for row in self._ids.tolist())
+
+    def __eq__(self, other):
+        if isinstance(other, SolutionList):
+            return self._table is other._table and np.array_equal(self._ids, other._ids)
+        return isinstance(other, Sequence) and tuple(self) == tuple(other)
+
+    __hash__ = None
+
+    def __repr__(self):
+        return f"SolutionList({len(self)} solutions of {self._table.shape.name!r})" if self._table else "SolutionList([])"
+
+    @property
+    def placement_ids(self) -> np.ndarray:
+        """(S, n_pieces) placement ids of every solution, read-only."""
+        view = self._ids.view()
+        view.setflags(write=False)
+        return view
+
+
 def piece_symbols(names: Sequence[str]) -> dict[str, str]:
     """One character per piece: its name if all names are distinct single characters
     (Soma's V, L, T, ...), else its first letter when those are distinct, else 1-9, a-z."""
@@ -147,7 +187,7 @@ class SolveResult:
     """What `solve` found, with the figures the CLI and the benchmark report."""
 
     shape: Shape
-    solutions: tuple[Solution, ...]
+    solutions: SolutionList  # a sequence of Solution
     raw_count: int | None  # solutions counted without symmetry reduction (None in first mode)
     symmetry_order: int  # |G|: symmetries used for the reduction
     seconds: float
@@ -528,10 +568,11 @@ def solve(shape: Shape, *, first: bool = False, backend: str = "auto") -> SolveR
         if first:
             break
     seconds = time.perf_counter() - t0
-    solutions = tuple(Solution(table, r) for chunk in rows for r in chunk[: 1 if first else None].tolist())
+    n_pieces = len(shape.pieces)
+    ids = np.concatenate(rows)[: 1 if first else None] if rows else np.zeros((0, n_pieces), dtype=np.int64)
     return SolveResult(
         shape=shape,
-        solutions=solutions,
+        solutions=SolutionList(table, ids),
         raw_count=None if first else raw,
         symmetry_order=len(table.group[0]),
         seconds=seconds,
@@ -588,7 +629,7 @@ def _solve_compiled(shape: Shape, first: bool) -> SolveResult:
     )
     return SolveResult(
         shape=shape,
-        solutions=tuple(Solution(table, r) for r in sol_ids.tolist()),
+        solutions=SolutionList(table, sol_ids),
         raw_count=raw,
         symmetry_order=group_size,
         seconds=seconds,

@@ -9,8 +9,19 @@ edges on the sides facing away from the camera (their side faces are hidden) and
 its bottom edges on the sides facing it (the side face shows). The fit intersects the
 ray of each outline pixel with the plane of the edge it belongs to, so perspective --
 a 75 mm tall block far from the image centre looks ~25 mm longer -- does not bias the
-pose. The orientation is the stable orientation class whose silhouette fits best;
-classes whose silhouettes a top view cannot separate are reported as ambiguous.
+pose. The orientation is the stable orientation class whose silhouette fits best.
+
+Some stable classes share their footprint (`footprint_twins`, precomputed from the
+geometry): straight from above their silhouettes coincide. Away from the image centre
+the camera sees some side faces, which are dark under the cell's overhead light, so
+each twin's predicted appearance (lit top faces, dark side faces, table) is compared
+with the image on the pixels where the twins differ; a twin is ruled out only by clear
+evidence in bands wider than a pixel. Otherwise the block is flagged `ambiguous` with
+the twins as `alternatives`: never a silent guess.
+
+One block's colour may be cut in two by a dark step face (a tall block far from the
+image centre); dark pixels and the mixed pixels along an outline belong to the nearest
+solid colour, so the block stays one region.
 """
 
 # No `from __future__ import annotations`: yaml_load_typed reads the config field types.
@@ -37,6 +48,7 @@ log = logging.getLogger(__name__)
 QUARTER = math.pi / 2
 _CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], dtype=np.uint8)
 _SQUARE = np.ones((3, 3), dtype=np.uint8)
+_PAIR = np.ones((2, 2), dtype=np.uint8)
 
 #: Unit-cube corners (a, b, c), index 4a + 2b + c, and its faces as corner cycles with
 #: their outward normals (body frame).
@@ -74,9 +86,10 @@ class RgbDetectorConfig:
     max_candidates: int = 4           # orientations given the full fit
     min_coverage: float = 0.5         # of the visible model outline
     # Twins (stable classes with the same footprint from straight above) are told
-    # apart only by what the ceiling camera sees of their side faces and heights: the
-    # winner must explain at least this many more pixels, and this fraction more of
-    # the pixels where the two predicted appearances differ, than each twin.
+    # apart only by what the ceiling camera sees of their side faces and heights: their
+    # predicted appearances must differ in at least `min_evidence_px` pixels of bands
+    # wider than one pixel, and the winner must explain at least that many more pixels,
+    # and this fraction more of the pixels where the two differ, than each twin.
     min_evidence_px: int = 60
     min_evidence_fraction: float = 0.35
 
@@ -88,11 +101,17 @@ class _Outline:
     count: int
 
 
-def _outline_edges(heights: np.ndarray, unit: float) -> DropEdges:
-    """The outer outline of a height array (edges dropping to the table)."""
+def _outline_edges(heights: np.ndarray, cells: np.ndarray, unit: float) -> tuple[DropEdges, np.ndarray]:
+    """The outer outline of a height array (edges dropping to the table), and the level
+    of the bottom of each edge's column (1 for a cube held up over the table)."""
     e = drop_edges(heights, unit)
     keep = e.lower == 0
-    return DropEdges(e.mid[keep], e.normal[keep], e.half[keep], e.level[keep], e.lower[keep])
+    e = DropEdges(e.mid[keep], e.normal[keep], e.half[keep], e.level[keep], e.lower[keep])
+    bottom = np.full(heights.shape, np.iinfo(np.int64).max, dtype=np.int64)
+    np.minimum.at(bottom, (cells[:, 0], cells[:, 1]), cells[:, 2])
+    centre = np.array(heights.shape, dtype=float) / 2.0
+    col = np.rint(e.mid / unit + centre - 0.5 * e.normal - 0.5).astype(np.int64)
+    return e, bottom[col[:, 0], col[:, 1]]
 
 
 class RgbBlockDetector:
@@ -106,8 +125,11 @@ class RgbBlockDetector:
         lib = template_library(pieces)
         self._templates = {p.name: [t for t in lib.templates if t.piece.name == p.name and t.stable]
                            for p in pieces}
-        self._outlines = {(t.piece.name, t.label): _outline_edges(t.heights, self.config.unit)
-                          for ts in self._templates.values() for t in ts}
+        self._outlines, self._bottoms = {}, {}
+        for ts in self._templates.values():
+            for t in ts:
+                key = (t.piece.name, t.label)
+                self._outlines[key], self._bottoms[key] = _outline_edges(t.heights, t.cells, self.config.unit)
         self.max_level = max(int(t.heights.max()) for ts in self._templates.values() for t in ts)
         self._twins = {name: footprint_twins(ts) for name, ts in self._templates.items()}
 
@@ -123,13 +145,7 @@ class RgbBlockDetector:
         blocks, issues = [], []
         H, W = classes.shape
         disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (cfg.merge_px, cfg.merge_px))
-        # Solid colour: each class opened on its own, so that the mixed pixels along a
-        # block's outline (orange on the light table reads as yellow) make no block of
-        # their own; they stay `fringe`, part of the silhouette of the block they border.
-        solid = np.full(classes.shape, BACKGROUND, dtype=np.int8)
-        for k in np.flatnonzero(np.bincount(classes[classes >= 0].ravel(), minlength=len(names)) >= cfg.min_area_px):
-            solid[cv2.morphologyEx((classes == k).astype(np.uint8), cv2.MORPH_OPEN, _SQUARE) > 0] = k
-        fg = solid >= 0
+        fg = cv2.morphologyEx((classes >= 0).astype(np.uint8), cv2.MORPH_OPEN, _CROSS) > 0
         dark = cv2.morphologyEx((classes == UNKNOWN).astype(np.uint8), cv2.MORPH_OPEN, _CROSS) > 0
         # Regions of block colour and the dark faces between, grown so that one block's
         # pieces of colour (split by a dark step face, up to a tall block's height in
@@ -141,7 +157,12 @@ class RgbBlockDetector:
             sub = (slice(max(y0 - 2, 0), min(y0 + h + 2, H)), slice(max(x0 - 2, 0), min(x0 + w + 2, W)))
             in_reg = reg[sub] == r
             cls = classes[sub]
-            sol = solid[sub]
+            # Solid colour: each class opened on its own, so that the mixed pixels along
+            # a block's outline (orange on the light table can read as yellow) make no
+            # block of their own; they join the silhouette of the block they border.
+            sol = np.full(cls.shape, BACKGROUND, dtype=np.int8)
+            for k in np.flatnonzero(np.bincount(cls[in_reg & (cls >= 0)], minlength=len(names)) >= cfg.min_area_px):
+                sol[cv2.morphologyEx((cls == k).astype(np.uint8), cv2.MORPH_OPEN, _SQUARE) > 0] = k
             present = np.bincount((sol[in_reg & (sol >= 0)]).astype(np.int64), minlength=len(names))
             if not np.any(present >= cfg.min_area_px):
                 continue
@@ -165,7 +186,6 @@ class RgbBlockDetector:
                         issues.append(PerceptionIssue("truncated", f"view {view.name!r}: a {name} block at the "
                                                       f"image border is partly out of view"))
                         continue
-                    comp = (lab == c) & mask
                     # The block's whole silhouette: its colour, its dark faces, its fringe.
                     full = cv2.morphologyEx((lab == c).astype(np.uint8), cv2.MORPH_CLOSE, _CROSS) > 0
                     full &= cls != BACKGROUND
@@ -233,15 +253,21 @@ class RgbBlockDetector:
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
         return _Outline(xy, n, len(mid))
 
-    def _project_silhouette(self, view: View, t: Template, pose, offset, shape) -> np.ndarray:
-        """(h, w) uint8 mask of the block at pose (x, y, yaw) projected into the crop."""
+    def _project_silhouette(self, view: View, t: Template, pose, offset, shape, fine: bool = True) -> np.ndarray:
+        """(h, w) uint8 mask of the block at pose (x, y, yaw) projected into the crop
+        (`fine=False`: a plain fill, about a pixel too large, for the coarse search)."""
         u = self.config.unit
         X = block_pose(t.piece, t.label, pose[0], pose[1], pose[2], u)
-        corners = np.array([(a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1)], dtype=float)
-        pts = ((t.piece.cells_array[:, None, :] + corners[None]) * u).reshape(-1, 3)
+        pts = ((t.piece.cells_array[:, None, :] + _CORNERS[None]) * u).reshape(-1, 3)
         p_T = pts @ X[:3, :3].T + X[:3, 3]
         uu, vv, _ = project(view.intrinsics, view.X_TC, p_T)
         uv = np.stack([uu - offset[0], vv - offset[1]], axis=1).reshape(len(t.piece.cells), 8, 2)
+        if not fine:
+            small = np.zeros(shape, dtype=np.uint8)
+            for cube in uv:
+                hull = cv2.convexHull(np.round(cube * 16).astype(np.int32))
+                cv2.fillConvexPoly(small, hull, 1, lineType=cv2.LINE_8, shift=4)
+            return small
         # Supersampled 4 x 4 so that a pixel counts when its centre is covered, as in
         # the camera (a plain fill takes every pixel the outline touches).
         big = np.zeros((shape[0] * 4, shape[1] * 4), dtype=np.uint8)
@@ -295,8 +321,9 @@ class RgbBlockDetector:
         `results[0]` is the best silhouette fit; its footprint twins (fitted too) are
         compared with it by the appearance each predicts, counted only on the pixels
         where the two predictions differ, so that the shared outline and the noise on
-        it do not vote. A twin is ruled out only when the winner explains clearly more
-        of those pixels; otherwise it stays an alternative (flagged, never guessed).
+        it do not vote; twins that differ only in one-pixel bands are not compared at
+        all. A twin is ruled out only when the winner explains clearly more of those
+        pixels; otherwise it stays an alternative (flagged, never guessed).
         """
         cfg = self.config
         twins = set(self._twins[name].get(results[0][1].label, ()))
@@ -309,7 +336,14 @@ class RgbBlockDetector:
         counted = obs != _OTHER
 
         def margin(i, j):
-            differ = (apps[i] != apps[j]) & counted
+            differ = apps[i] != apps[j]
+            # Twins whose appearances differ only in bands one pixel wide (a top face
+            # one unit higher looks 2 % larger) cannot be told apart: a sub-pixel
+            # calibration error would fake the difference.
+            wide = cv2.morphologyEx(differ.astype(np.uint8), cv2.MORPH_OPEN, _PAIR) > 0
+            if np.count_nonzero(wide & counted) < cfg.min_evidence_px:
+                return 0, int(np.count_nonzero(differ & counted))
+            differ &= counted
             n = int(np.count_nonzero(differ))
             gain = int(np.count_nonzero(differ & (apps[i] == obs))) - int(np.count_nonzero(differ & (apps[j] == obs)))
             return gain, n
@@ -328,9 +362,9 @@ class RgbBlockDetector:
                 undecided.append(j)
         return best, tuple(undecided)
 
-    def _silhouette_iou(self, view: View, t: Template, pose, full: np.ndarray, offset) -> float:
+    def _silhouette_iou(self, view: View, t: Template, pose, full: np.ndarray, offset, fine: bool = True) -> float:
         """Overlap of the observed silhouette with the block's projected at `pose`."""
-        pred = self._project_silhouette(view, t, pose, offset, full.shape) > 0
+        pred = self._project_silhouette(view, t, pose, offset, full.shape, fine) > 0
         inter = np.count_nonzero(pred & full)
         union = np.count_nonzero(pred | full)
         return inter / max(union, 1)
@@ -341,12 +375,12 @@ class RgbBlockDetector:
         intr = view.intrinsics
         scale = max(view.X_TC[2, 3] - self.config.unit, 0.05) / intr.fx   # m per pixel
         R = view.X_TC[:3, :3]
-        for _ in range(3):
-            pred = self._project_silhouette(view, t, (x, y, yaw), offset, shape)
-            ys, xs = np.nonzero(pred)
-            if len(xs) == 0:
+        for _ in range(2):
+            m = cv2.moments(self._project_silhouette(view, t, (x, y, yaw), offset, shape, fine=False),
+                            binaryImage=True)
+            if m["m00"] == 0:
                 break
-            d_uv = c_obs - np.array([xs.mean(), ys.mean()])
+            d_uv = c_obs - np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]])
             d_T = R @ np.array([d_uv[0], d_uv[1], 0.0]) * scale
             x, y = x + d_T[0], y + d_T[1]
             if np.hypot(*d_uv) < 0.3:
@@ -372,8 +406,10 @@ class RgbBlockDetector:
             def f(nT, mT):
                 # Hidden side (faces away from the camera): the top edge shows.
                 hidden = np.einsum("mk,mk->m", nT, mT - cam[:2]) > 0
-                edges = self._outlines[(t.piece.name, t.label)]
-                return np.where(hidden, edges.level, 0)
+                # Facing the camera: the side face shows down to the column's bottom
+                # (above the table for a cube held up by its neighbour).
+                key = (t.piece.name, t.label)
+                return np.where(hidden, self._outlines[key].level, self._bottoms[key])
             return f
 
         # Coarse: each stable orientation placed so its projected silhouette has the
@@ -383,8 +419,10 @@ class RgbBlockDetector:
         coarse = []
         for t in self._templates.get(name, []):
             pose = self._centre_silhouette(view, t, centre0, yaw0, c_obs, offset, full.shape)
-            coarse.append((self._silhouette_iou(view, t, pose, full, offset), t, pose))
+            coarse.append((self._silhouette_iou(view, t, pose, full, offset, fine=False), t, pose))
         coarse.sort(key=lambda r: -r[0])
+        results = []
+
         def full_fit(t: Template, pose):
             edges = self._outlines[(t.piece.name, t.label)]
             fit = fit_planar_pose(edges, outline.xy, None, outline.normal, pose[0], pose[1], pose[2],
@@ -392,7 +430,6 @@ class RgbBlockDetector:
             if fit.ok:
                 results.append((self._silhouette_iou(view, t, (fit.x, fit.y, fit.yaw), full, offset), t, fit))
 
-        results = []
         for iou0, t, pose in coarse[:cfg.max_candidates]:
             if iou0 < coarse[0][0] - 0.15:
                 break

@@ -248,26 +248,33 @@ def resting_is_stable(cells: np.ndarray, margin: float = _STABILITY_MARGIN) -> b
     return point_strictly_inside(support_polygon(cells), com, margin)
 
 
-def convex_hull_2d(points: np.ndarray) -> np.ndarray:
-    """Andrew's monotone chain; returns the hull counter-clockwise without repeats."""
-    pts = np.unique(np.asarray(points, dtype=float), axis=0)
+def cross_2d(o, a, b):
+    """z of (a - o) x (b - o): positive when o, a, b turn counter-clockwise."""
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+
+def monotone_chain(pts: list) -> list:
+    """Andrew's monotone chain over points sorted by (x, y) without repeats (tuples of
+    ints stay exact); returns the hull counter-clockwise, collinear points dropped."""
     if len(pts) <= 2:
-        return pts
-
-    def cross(o, a, b):
-        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-
+        return list(pts)
     lower: list = []
     for p in pts:
-        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
+        while len(lower) >= 2 and cross_2d(lower[-2], lower[-1], p) <= 0:
             lower.pop()
         lower.append(p)
     upper: list = []
-    for p in pts[::-1]:
-        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
+    for p in reversed(pts):
+        while len(upper) >= 2 and cross_2d(upper[-2], upper[-1], p) <= 0:
             upper.pop()
         upper.append(p)
-    return np.array(lower[:-1] + upper[:-1])
+    return lower[:-1] + upper[:-1]
+
+
+def convex_hull_2d(points: np.ndarray) -> np.ndarray:
+    """The convex hull (k x 2, counter-clockwise, no repeats) of any 2D points."""
+    pts = np.unique(np.asarray(points, dtype=float), axis=0)
+    return np.array(monotone_chain([tuple(p) for p in pts.tolist()]))
 
 
 def point_strictly_inside(hull: np.ndarray, p: np.ndarray, margin: float) -> bool:

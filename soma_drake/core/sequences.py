@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from typing import Iterator, Sequence
 
+from soma_drake.core.pieces import cross_2d, monotone_chain
 from soma_drake.core.shapes import Shape
 
 class CellGrid:
@@ -271,38 +272,17 @@ def _support_holds(grid: CellGrid, gmask: int, contacts: int) -> bool:
             for dx in (0, 1):
                 for dy in (0, 1):
                     pts.add((2 * k * (x + dx), 2 * k * (y + dy)))
-        r = _strictly_inside(_hull(sorted(pts)), com)
+        r = _strictly_inside(monotone_chain(sorted(pts)), com)
     if len(_SUPPORT_CACHE) > 200000:
         _SUPPORT_CACHE.clear()
     _SUPPORT_CACHE[key] = r
     return r
 
 
-def _cross(o, a, b) -> int:
-    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-
-
-def _hull(pts: list) -> list:
-    """Counter-clockwise convex hull of sorted integer points (monotone chain)."""
-    if len(pts) <= 2:
-        return pts
-    lower: list = []
-    for p in pts:
-        while len(lower) >= 2 and _cross(lower[-2], lower[-1], p) <= 0:
-            lower.pop()
-        lower.append(p)
-    upper: list = []
-    for p in reversed(pts):
-        while len(upper) >= 2 and _cross(upper[-2], upper[-1], p) <= 0:
-            upper.pop()
-        upper.append(p)
-    return lower[:-1] + upper[:-1]
-
-
 def _strictly_inside(hull: list, p) -> bool:
     if len(hull) < 3:
         return False
-    return all(_cross(hull[i], hull[(i + 1) % len(hull)], p) > 0 for i in range(len(hull)))
+    return all(cross_2d(hull[i], hull[(i + 1) % len(hull)], p) > 0 for i in range(len(hull)))
 
 
 def assembly_sequences(shape: Shape, solution, limit: int | None = None) -> list[tuple[str, ...]]:

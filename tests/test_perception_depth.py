@@ -143,3 +143,46 @@ def test_tilted_block_is_flagged_not_flat():
     result = DepthBlockDetector().detect(scene.render(CAM, look_at_pose((0.45, 0.0), 0.25)), expected=["L"])
     assert result.blocks == ()
     assert "not_flat" in result.issue_kinds()
+
+
+def test_column_heights_are_the_80th_percentile_level():
+    """The histogram read of column heights equals sorting each column's points."""
+    rng = np.random.default_rng(4)
+    det = DepthBlockDetector(SOMA)
+    u = det.config.unit
+    n = np.array([3, 2])
+    truth = rng.integers(1, 4, size=tuple(n))
+    q, z = [], []
+    for (i, j), h in np.ndenumerate(truth):
+        m = int(rng.integers(5, 60))
+        q.append((np.array([i, j]) + rng.uniform(0.25, 0.75, (m, 2))) * u)
+        # Mostly the top face, some side-face and flying points below and above it.
+        z.append(np.where(rng.random(m) < 0.7, h * u + rng.normal(0, 0.001, m),
+                          rng.uniform(-0.2, h + 1.4, m) * u))
+    q, z = np.concatenate(q), np.concatenate(z)
+    got = det._read_heights(q, z, n, None, np.zeros(2), 0.0)
+    want = np.full(tuple(n), -1)
+    ij = np.floor(q / u).astype(int)
+    for (i, j) in np.ndindex(*n):
+        zc = np.sort(z[(ij[:, 0] == i) & (ij[:, 1] == j)])
+        want[i, j] = max(int(np.rint(zc[int(0.8 * (len(zc) - 1))] / u)), 1)
+    np.testing.assert_array_equal(got, want)
+
+
+def test_fast_image_helpers_match_numpy():
+    """The OpenCV shortcuts of the heightmap step give NumPy's answers, edge cases included."""
+    from soma_drake.perception.heightmap import _nonzero, neighbour_range
+    rng = np.random.default_rng(5)
+    mask = rng.random((48, 64)) < 0.3
+    for m in (mask, mask[5:40, 3:50], np.zeros((4, 4), bool)):
+        for a, b in zip(_nonzero(m), np.nonzero(m)):
+            np.testing.assert_array_equal(a, b)
+    depth = rng.uniform(0.2, 0.6, (48, 64)).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.2] = 0.0
+    nmin, nmax = neighbour_range(depth)
+    far = np.where(depth > 0, depth, np.float32(100.0))
+    import cv2
+    k = np.ones((3, 3), np.uint8)
+    k[1, 1] = 0
+    np.testing.assert_array_equal(nmin, cv2.erode(far, k, borderType=cv2.BORDER_REPLICATE))
+    assert nmin.min() > 0 and nmax.max() <= 0.6

@@ -11,14 +11,23 @@ shape, built from a solver solution at a random pose), then runs
     segmentation calibrated once on a separate clean scene;
   * target-shape detection: a top view and eight tilted views of each assembly,
 
-and prints type and orientation accuracy, position error (mean and worst, mm), yaw
-error (mean and worst, degrees) for blocks lying flat, target-shape cell accuracy,
-and the detection time per view. The paper's figures are printed next to ours.
+and prints type and orientation accuracy, position error (mean and worst, mm) and yaw
+error (mean and worst, degrees), for all blocks and split into flat ones (the paper's
+targets are for those) and upright ones (`core.layout.is_upright`), target-shape cell
+accuracy, and the detection time per view. The paper's figures are printed next to ours.
+
+Timing: each scene's renderer is torn down, and Python's garbage collector run,
+between scenes, outside every timed call -- otherwise the collector, triggered by the
+detector's allocations, frees the previous scene's Drake diagram inside a timed
+detection (measured: 30-140 ms pauses). The time the collector still spends inside
+detections is printed (`gc inside detection`), and the three slowest views are re-run
+at the end (`again`): slow again is the view's work, fast again was the machine.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import platform
 import statistics
@@ -27,7 +36,7 @@ import time
 
 import numpy as np
 
-from soma_drake.core.layout import random_layout
+from soma_drake.core.layout import is_upright, random_layout
 from soma_drake.core.pieces import SOMA
 from soma_drake.core.poses import block_pose, cell_centres, make_transform, placement_pose, rot_z
 from soma_drake.core.shapes import library_names, library_shape
@@ -81,6 +90,7 @@ class _Stats:
         self.ambiguous_right = 0
         self.pos: list[float] = []
         self.yaw: list[float] = []
+        self.upright: list[bool] = []    # per entry of pos / yaw: core.layout.is_upright
         self.issues = 0
 
     def add(self, layout, detections, verbose: bool, tag: str, seed: int):
@@ -102,6 +112,7 @@ class _Stats:
                 self.orient_ok += 1
                 self.pos.append(pos)
                 self.yaw.append(dyaw)
+                self.upright.append(is_upright(piece, truth.label))
             if verbose and (not ok or det.ambiguous or pos > 0.0005 or dyaw > math.radians(0.5)):
                 print(f"  {tag} scene {seed}: {truth.piece} label {truth.label} -> {det.label} "
                       f"ambiguous={det.ambiguous} {det.alternatives} pos {pos * 1e3:.3f} mm "
@@ -117,6 +128,15 @@ class _Stats:
         unamb = self.blocks - self.ambiguous
         pos = np.array(self.pos) * 1e3
         yaw = np.degrees(np.array(self.yaw))
+        up = np.array(self.upright, dtype=bool)
+
+        def split(x):
+            out = []
+            for name, sel in (("flat", ~up), ("upright", up)):
+                out.append(f"{name} ({sel.sum()}) {x[sel].mean():.3f} / {x[sel].max():.3f}" if sel.any()
+                           else f"{name} (0) -")
+            return ",  ".join(out)
+
         return [
             ("blocks", f"{self.blocks}"),
             ("type correct", f"{self.type_ok}/{self.blocks} ({100 * self.type_ok / n:.1f} %)"),
@@ -124,16 +144,19 @@ class _Stats:
             ("flagged ambiguous", f"{self.ambiguous} (best guess right: {self.ambiguous_right})"),
             ("position error mean / worst (mm)", f"{pos.mean():.3f} / {pos.max():.3f}" if len(pos) else "-"),
             ("yaw error mean / worst (deg)", f"{yaw.mean():.3f} / {yaw.max():.3f}" if len(yaw) else "-"),
+            ("  position, flat / upright blocks (mm)", split(pos) if len(pos) else "-"),
+            ("  yaw, flat / upright blocks (deg)", split(yaw) if len(yaw) else "-"),
             ("issues reported (not missing)", f"{self.issues}"),
         ]
 
 
 def _same_cells_up_to_yaw(a, b) -> tuple[bool, float]:
-    """(exact, Jaccard cell accuracy) of cell sets a, b, best over the 4 quarter turns."""
+    """(cells ok: equal, Jaccard cell accuracy) of cell sets a, b, best over the 4 quarter
+    turns. Not `TargetObservation.exact`, which says that nothing was assumed."""
     A = np.array(a, dtype=np.int64)
     B = {tuple(c) for c in b}
     best = 0.0
-    exact = False
+    cells_ok = False
     for k in range(4):
         R = np.rint(rot_z(k * math.pi / 2)).astype(np.int64)
         c = A @ R.T
@@ -141,8 +164,8 @@ def _same_cells_up_to_yaw(a, b) -> tuple[bool, float]:
         S = {tuple(x) for x in c}
         j = len(S & B) / max(len(S | B), 1)
         best = max(best, j)
-        exact |= S == B
-    return exact, best
+        cells_ok |= S == B
+    return cells_ok, best
 
 
 def run(args) -> int:
@@ -176,6 +199,31 @@ def run(args) -> int:
 
     depth_stats, rgb_stats = _Stats(), _Stats()
     view_times, view_cpu, rgb_times, fused_times, ov_times, cl_times = [], [], [], [], [], []
+    slow_views: list[tuple[float, float, int, str, object]] = []   # (wall s, cpu s, seed, name, view)
+    gc_in_detect = [0.0, 0.0]        # s spent collecting garbage inside detections, max one pass
+    gc_mark = [None]
+
+    def on_gc(phase, info):
+        if phase == "start":
+            gc_mark[0] = time.perf_counter()
+        elif gc_mark[0] is not None:
+            dt = time.perf_counter() - gc_mark[0]
+            if in_detection[0]:
+                gc_in_detect[0] += dt
+                gc_in_detect[1] = max(gc_in_detect[1], dt)
+
+    in_detection = [False]
+    detect = detector.detect
+
+    def timed_detect(*a, **kw):
+        in_detection[0] = True
+        try:
+            return detect(*a, **kw)
+        finally:
+            in_detection[0] = False
+
+    detector.detect = timed_detect
+    gc.callbacks.append(on_gc)
     # Warm-up: first calls build caches (template edges, OpenCV and NumPy kernels).
     warm = RenderScene([SceneBlock(SOMA["L"], block_pose(SOMA["L"], 1, 0.45, 0.0, 0.3))])
     for _ in range(3):
@@ -194,6 +242,10 @@ def run(args) -> int:
         depth_stats.add(layout, survey.detections, args.verbose, "depth", seed)
         view_times += survey.view_times
         view_cpu += survey.view_cpu_times
+        # Keep the slowest few views (with their images) to re-time them at the end.
+        slow_views += [(t, c, seed, v.name, v) for t, c, v in zip(survey.view_times, survey.view_cpu_times,
+                                                                    survey.views)]
+        slow_views = sorted(slow_views, key=lambda r: -r[0])[:3]
         ov_times.append(survey.view_times[0])
         cl_times += survey.view_times[1:]
         fused_times.append(survey.detections.time_s)
@@ -202,7 +254,12 @@ def run(args) -> int:
             det = rgb.detect(v)
             rgb_times.append(det.time_s)
             rgb_stats.add(layout, det, args.verbose, "rgb", seed)
+        # Tear the scene down here, not inside the next scene's timed detections.
+        del scene, capture, survey
+        gc.collect()
         print(f"scene {k + 1}/{args.scenes} done ({time.perf_counter() - t_start:.0f} s)", file=sys.stderr)
+    gc.callbacks.remove(on_gc)
+    detector.detect = detect
 
     names = [] if args.shapes == "none" else (list(library_names()) if args.shapes == "all"
                                               else [s.strip() for s in args.shapes.split(",")])
@@ -227,8 +284,8 @@ def run(args) -> int:
         t0 = time.perf_counter()
         obs = survey_target(capture, guess, SOMA, name=name)
         dt = time.perf_counter() - t0
-        exact, jac = _same_cells_up_to_yaw(obs.cells, shape.cells)
-        target_rows.append((name, exact, jac, len(obs.unobservable), obs.shape is not None, dt))
+        cells_ok, jac = _same_cells_up_to_yaw(obs.cells, shape.cells)
+        target_rows.append((name, cells_ok, jac, len(obs.unobservable), obs.shape is not None, dt))
 
     print(f"# soma_drake perception benchmark ({args.scenes} scenes from seed {args.seed}, "
           f"{'clean' if args.no_noise else 'noisy'} images; {platform.processor() or platform.machine()}, "
@@ -248,6 +305,19 @@ def run(args) -> int:
     if cl_times:
         print(f"  {'  close-up views (ms)':38s} median {1e3 * np.median(cl_times):.1f}, "
               f"max {1e3 * np.max(cl_times):.1f}")
+    # Re-run the slowest views: slow every time -> the view's work; fast -> the machine.
+    again = []
+    for t, c, seed, name, v in slow_views:
+        runs = []
+        for _ in range(5):
+            c0 = time.process_time()
+            detector.detect(v, expected=())
+            runs.append(time.process_time() - c0)
+        again.append(f"scene {seed} {name} {1e3 * t:.1f} / {1e3 * c:.1f}, again {1e3 * min(runs):.1f}-"
+                      f"{1e3 * max(runs):.1f}")
+    print(f"  {'  slowest views (wall / CPU ms)':38s} " + "; ".join(again))
+    print(f"  {'  gc inside detection (ms)':38s} total {1e3 * gc_in_detect[0]:.1f}, "
+          f"longest pass {1e3 * gc_in_detect[1]:.1f}")
     print(f"  {'fusion of all close-ups (ms)':38s} median {1e3 * statistics.median(fused_times):.1f}")
     if rgb is not None:
         print()
@@ -260,9 +330,10 @@ def run(args) -> int:
     if target_rows:
         print()
         print("## Target-shape detection (top view + 8 tilted views)")
-        print(f"  {'shape':10s} {'exact':>6s} {'cell acc':>9s} {'assumed':>8s} {'valid':>6s} {'time s':>7s}")
-        for name, exact, jac, unobs, valid, dt in target_rows:
-            print(f"  {name:10s} {str(exact):>6s} {jac:9.3f} {unobs:8d} {str(valid):>6s} {dt:7.2f}")
-        n_exact = sum(r[1] for r in target_rows)
-        print(f"  recovered exactly: {n_exact}/{len(target_rows)}  ('assumed' = cells no view saw, filled by assumption)")
+        print(f"  {'shape':10s} {'cells ok':>8s} {'cell acc':>9s} {'assumed':>8s} {'valid':>6s} {'time s':>7s}")
+        for name, cells_ok, jac, unobs, valid, dt in target_rows:
+            print(f"  {name:10s} {str(cells_ok):>8s} {jac:9.3f} {unobs:8d} {str(valid):>6s} {dt:7.2f}")
+        n_ok = sum(r[1] for r in target_rows)
+        print(f"  cells equal to the truth: {n_ok}/{len(target_rows)}  ('assumed' = cells no view saw, "
+              f"filled by assumption)")
     return 0

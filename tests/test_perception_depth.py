@@ -160,7 +160,7 @@ def test_column_heights_are_the_80th_percentile_level():
         z.append(np.where(rng.random(m) < 0.7, h * u + rng.normal(0, 0.001, m),
                           rng.uniform(-0.2, h + 1.4, m) * u))
     q, z = np.concatenate(q), np.concatenate(z)
-    got = det._read_heights(q, z, n, None, np.zeros(2), 0.0)
+    got = det._read_heights((q[:, 0], q[:, 1]), z, n, None, np.zeros(2), 0.0)
     want = np.full(tuple(n), -1)
     ij = np.floor(q / u).astype(int)
     for (i, j) in np.ndindex(*n):
@@ -186,3 +186,61 @@ def test_fast_image_helpers_match_numpy():
     k[1, 1] = 0
     np.testing.assert_array_equal(nmin, cv2.erode(far, k, borderType=cv2.BORDER_REPLICATE))
     assert nmin.min() > 0 and nmax.max() <= 0.6
+
+
+def _occluded_reference(geom, seg_image):
+    """Which segments border, in the image, a nearer pixel of another segment (dense)."""
+    flags = set()
+    d = geom.depth
+    for a, b, da, db in ((seg_image[:, :-1], seg_image[:, 1:], d[:, :-1], d[:, 1:]),
+                         (seg_image[:-1, :], seg_image[1:, :], d[:-1, :], d[1:, :])):
+        for (i, j) in zip(*np.nonzero((a != b) & (a > 0) & (b > 0))):
+            if db[i, j] < da[i, j] - 0.005:
+                flags.add(int(a[i, j]))
+            if da[i, j] < db[i, j] - 0.005:
+                flags.add(int(b[i, j]))
+    return flags
+
+
+def _check_occlusion_flags(geom, seg_image):
+    from soma_drake.perception.heightmap import _occluded_segments
+    v, u = np.nonzero(seg_image)
+    got = _occluded_segments(geom, u, v, seg_image[v, u], int(seg_image.max()))
+    want = _occluded_reference(geom, seg_image)
+    assert set(np.flatnonzero(got).tolist()) == want
+    return want
+
+
+def test_occlusion_flags_match_a_dense_reference():
+    """The sparse neighbour test (segment pixels only) flags what a whole-image scan
+    flags: on a rendered view, and where segments reach the image border."""
+    from types import SimpleNamespace
+    from soma_drake.perception.heightmap import build_heightmap, depth_geometry
+    # A V standing two cubes tall beside a flat L, seen obliquely: it hides part of the L.
+    scene = _scene(("L", 1, 0.45, -0.03, 0.0), ("V", 5, 0.45, 0.035, 0.0))
+    cfg = HeightmapConfig()
+    view = scene.render(CAM, look_at_pose((0.45, 0.1), 0.3, tilt=math.radians(30), azimuth=math.pi / 2))
+    geom = depth_geometry(view, cfg)
+    hm = build_heightmap(geom, cfg)
+    seg_image = np.zeros(geom.depth.shape, np.int32)
+    for sg in hm.segments:
+        seg_image[sg.v, sg.u] = sg.index
+    assert _check_occlusion_flags(geom, seg_image) == {1}
+    # Random segments up to the last row and column (the crop clipped by the image).
+    rng = np.random.default_rng(8)
+    for _ in range(20):
+        seg_image = rng.integers(0, 4, (30, 40)).astype(np.int32)
+        depth = rng.uniform(0.2, 0.3, (30, 40)).astype(np.float32)
+        want = _check_occlusion_flags(SimpleNamespace(crop=(0, 30, 0, 40), depth=depth), seg_image)
+        assert want
+
+
+def test_three_by_three_solve_matches_numpy():
+    from soma_drake.perception.refine import _solve3
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        J = rng.normal(size=(40, 3)) * np.array([1.0, 1.0, 0.03])   # metres and radians
+        H, g = J.T @ J, rng.normal(size=3)
+        np.testing.assert_allclose(_solve3(np.column_stack([H, g])), np.linalg.solve(H, g), rtol=1e-9)
+    with pytest.raises(np.linalg.LinAlgError):
+        _solve3(np.zeros((3, 4)))

@@ -100,6 +100,15 @@ def retain_freed_memory() -> bool:
     return _retained
 
 
+def _to_box(dx: np.ndarray, dy: np.ndarray, c: float, s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(dx, dy) @ R for R = [[c, -s], [s, c]], as two arrays: the offsets in the box frame."""
+    bx = dx * c
+    bx += dy * s
+    by = dy * c
+    by -= dx * s
+    return bx, by
+
+
 def wrap_pose(piece: Piece, label: int, yaw: float) -> tuple[int, float]:
     """(canonical label, yaw in [0, pi/2)) for the same physical pose R = Rz(yaw) R(label)."""
     k = math.floor(yaw / QUARTER)
@@ -182,28 +191,35 @@ class DepthBlockDetector:
                                    f"({cxy[0]:.3f}, {cxy[1]:.3f}) is seen too obliquely to be typed", *cxy)
         # The top faces cover the footprint; side faces and leftover flying pixels
         # (strung out along the rays at a tall edge) stay out of the box fit.
-        zl = pts[:, 2] / u
-        on_top = (zl > 0.5) & (np.abs(zl - np.rint(zl)) < 0.2)
-        box_pts = pts[on_top] if on_top.sum() >= 30 else pts
-        step = max(len(box_pts) // 1500, 1)     # the box is coarse: a subsample will do
-        rect = cv2.minAreaRect(box_pts[::step, :2].astype(np.float32))
+        # Column by column from here on too: boolean row selections and (n, 2) @ (2, 2)
+        # products of a close-up's ~10,000 points cost ~0.15 ms each, their 1-D forms
+        # a tenth of that.
+        px, py, z = pts[:, 0], pts[:, 1], pts[:, 2]
+        zl = z / u
+        lvl = np.rint(zl)
+        on_top = (zl > 0.5) & (np.abs(zl - lvl) < 0.2)
+        if on_top.sum() >= 30:
+            bx, by = px[on_top], py[on_top]
+        else:
+            bx, by = px, py
+        step = max(len(bx) // 1500, 1)          # the box is coarse: a subsample will do
+        rect = cv2.minAreaRect(np.column_stack([bx[::step], by[::step]]).astype(np.float32))
         corners = cv2.boxPoints(rect).astype(float)
         e = corners[1] - corners[0]
         yaw = math.atan2(e[1], e[0]) % QUARTER
         c, s = math.cos(yaw), math.sin(yaw)
         R = np.array([[c, -s], [s, c]])
-        local = (box_pts[:, :2] - np.asarray(rect[0])) @ R
-        k = max(int(0.003 * len(local)), 0)
-        kth = sorted({k, len(local) - 1 - k})
+        rx, ry = float(rect[0][0]), float(rect[0][1])
+        local = _to_box(bx - rx, by - ry, c, s)
+        k = max(int(0.003 * len(bx)), 0)
+        kth = sorted({k, len(bx) - 1 - k})
         lo, hi = np.empty(2), np.empty(2)
         for a in range(2):                      # two order statistics, no full sort
-            part = np.partition(local[:, a], kth)
-            lo[a], hi[a] = part[k], part[len(local) - 1 - k]
+            part = np.partition(local[a], kth)
+            lo[a], hi[a] = part[k], part[len(bx) - 1 - k]
         size = (hi - lo) / u
         n = np.rint(size).astype(int)
         centre = np.asarray(rect[0]) + R @ ((lo + hi) / 2)
-        z = pts[:, 2]
-        lvl = np.rint(z / u)
         # A tilted block: its top points are off every cell level.
         top = z > 0.6 * u
         if top.sum() > 20:
@@ -216,8 +232,11 @@ class DepthBlockDetector:
                 or np.any(n > self.library.max_extent):
             return self._unmatched(geom, centre, size, None, "its footprint "
                                    f"{size[0]:.2f} x {size[1]:.2f} units is no piece's")
-        q_all = (pts[:, :2] - centre) @ R + (hi - lo) / 2
-        heights = self._read_heights(q_all, z, n, geom, centre, yaw)
+        half = (hi - lo) / 2
+        qx, qy = _to_box(px - centre[0], py - centre[1], c, s)
+        qx += half[0]
+        qy += half[1]
+        heights = self._read_heights((qx, qy), z, n, geom, centre, yaw)
         color_piece = None
         if self.color_classifier is not None and geom.view.rgb is not None:
             color_piece = self.color_classifier(geom.view, seg.u, seg.v)
@@ -240,19 +259,24 @@ class DepthBlockDetector:
                 x, y, th, cov, npts = fit.x, fit.y, fit.yaw, fit.covariance, fit.inliers
         return _ViewBlock(best, x, y, th, cov, match.confidence, npts, color_piece, geom)
 
-    def _read_heights(self, q: np.ndarray, z: np.ndarray, n: np.ndarray, geom: ViewGeometry,
-                      centre: np.ndarray, yaw: float) -> np.ndarray:
-        """(nx, ny) integer column heights in the box frame, -1 where not observed."""
+    def _read_heights(self, q: tuple[np.ndarray, np.ndarray], z: np.ndarray, n: np.ndarray,
+                      geom: ViewGeometry, centre: np.ndarray, yaw: float) -> np.ndarray:
+        """(nx, ny) integer column heights in the box frame, -1 where not observed; `q`
+        holds the points' box-frame x and y (from the box corner) as two arrays."""
         cfg = self.config
         u = cfg.unit
-        ij = np.floor(q / u).astype(int)
-        frac = q / u - ij
         m = cfg.cell_margin
-        central = np.ones(len(q), dtype=bool)
+        central = np.ones(len(z), dtype=bool)
+        ij = []
         for a in range(2):                      # per column: faster than np.all(..., axis=1)
-            central &= (frac[:, a] > m) & (frac[:, a] < 1 - m) & (ij[:, a] >= 0) & (ij[:, a] < n[a])
+            qa = q[a] / u
+            fa = np.floor(qa)
+            ia = fa.astype(np.int64)
+            qa -= fa                            # the fraction within the cell
+            central &= (qa > m) & (qa < 1 - m) & (ia >= 0) & (ia < n[a])
+            ij.append(ia)
         cells = int(n[0] * n[1])
-        flat = ij[central, 0] * n[1] + ij[central, 1]
+        flat = ij[0][central] * n[1] + ij[1][central]
         # The 80th-percentile height of each column, rounded to a level. Rounding is
         # monotonic, so it is the 80th percentile of the points' rounded levels: a
         # histogram of levels per column gives it without sorting the points.

@@ -63,7 +63,7 @@ class ViewGeometry:
 
     def points(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """(n, 3) T-frame points of integer pixels (u, v) from the filtered depth."""
-        d = self.depth[v, u].astype(float)
+        d = np.ravel(self.depth).take(v * self.depth.shape[1] + u).astype(float)
         p = self.rays(u, v)
         p *= d[:, None]
         p += self.view.X_TC[:3, 3]
@@ -97,8 +97,9 @@ def depth_geometry(view: View, config: HeightmapConfig) -> ViewGeometry:
     u0, u1 = max(int(u.min()) - 3, 0), min(int(u.max()) + 4, W)
     # Spikes and flying pixels matter only where they rise above the table.
     nmin, nmax = neighbour_range(depth[v0:v1, u0:u1])
-    vc, uc = v - v0, u - u0
-    bad = unsupported(depth[v, u], nmin[vc, uc], nmax[vc, uc], config)
+    fc = (v - v0) * (u1 - u0) + (u - u0)    # flat indices: take is faster than [v, u]
+    bad = unsupported(np.ravel(depth).take(v * W + u), nmin.reshape(-1).take(fc),
+                      nmax.reshape(-1).take(fc), config)
     if bad.any():
         depth = depth.copy()
         depth[v[bad], u[bad]] = 0.0
@@ -192,13 +193,16 @@ def build_heightmap(geom: ViewGeometry, config: HeightmapConfig) -> Heightmap:
     k_close = 2 * int(round(config.close_gap / config.grid / 2)) + 1
     occ = cv2.morphologyEx(occ, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k_close, k_close)))
     occ = cv2.morphologyEx(occ, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k_open, k_open)))
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(occ, connectivity=8)
+    # Areas by a histogram of the labels: the bounding boxes and centroids that
+    # connectedComponentsWithStats also computes cost twice as much as all of this.
+    n, labels = cv2.connectedComponents(occ, connectivity=8)
     min_cells = config.min_area / config.grid ** 2
-    big = stats[:, cv2.CC_STAT_AREA] >= min_cells
+    big = np.bincount(labels.ravel(), minlength=n) >= min_cells
     big[0] = False                          # the background
-    keep = np.where(big, np.cumsum(big), 0).astype(np.int32)   # renumbered 1..k
     k = int(big.sum())
-    labels = keep[labels]
+    if k < n - 1:                           # (a full-grid look-up: only when needed)
+        keep = np.where(big, np.cumsum(big), 0).astype(np.int32)   # renumbered 1..k
+        labels = keep[labels]
     seg_of_point = labels[iy, ix]
     H, W = geom.depth.shape
     occluded = _occluded_segments(geom, u, v, seg_of_point, k)
@@ -212,7 +216,8 @@ def build_heightmap(geom: ViewGeometry, config: HeightmapConfig) -> Heightmap:
             continue
         us, vs = u[idx], v[idx]
         truncated = bool((us.min() <= 0) or (vs.min() <= 0) or (us.max() >= W - 1) or (vs.max() >= H - 1))
-        segments.append(Segment(s, us, vs, pts[idx], truncated, bool(occluded[s])))
+        # take: several times faster than fancy indexing for rows of an (n, 3) array.
+        segments.append(Segment(s, us, vs, pts.take(idx, axis=0), truncated, bool(occluded[s])))
     return Heightmap(origin, config.grid, labels, segments)
 
 
@@ -221,18 +226,31 @@ def _occluded_segments(geom: ViewGeometry, u: np.ndarray, v: np.ndarray, seg: np
     """(k + 1,) flags: segment s has an image neighbour of another segment that is
     nearer to the camera by more than `step` (part of s may be hidden behind it)."""
     v0, v1, u0, u1 = geom.crop
-    ids = np.zeros((v1 - v0, u1 - u0), dtype=np.int32)
-    ids[v - v0, u - u0] = seg
-    d = geom.depth[v0:v1, u0:u1]
+    hc, wc = v1 - v0, u1 - u0
+    vc, uc = v - v0, u - u0
+    fc = vc * wc + uc                       # flat index in the crop
+    ids = np.zeros(hc * wc, dtype=np.int32)
+    ids[fc] = seg
+    depth = np.ravel(geom.depth)
+    W = geom.depth.shape[1]
+    f = v * W + u                           # flat index in the image
+    za = depth.take(f)
     flags = np.zeros(k + 1, dtype=bool)
-    for a, b, da, db in ((ids[:, :-1], ids[:, 1:], d[:, :-1], d[:, 1:]),
-                         (ids[:-1, :], ids[1:, :], d[:-1, :], d[1:, :])):
-        diff = (a != b) & (a > 0) & (b > 0)
+    # Each pair of 4-neighbours of two segments, from its left (upper) pixel: only the
+    # segments' pixels are visited, not the whole crop (flat indices: several times
+    # faster than 2D fancy indexing).
+    for step_c, step_f, inside in ((1, 1, uc + 1 < wc), (wc, W, vc + 1 < hc)):
+        ia, qc, qf, zq = seg, fc, f, za
+        if not inside.all():                # (only at a crop clipped by the image)
+            ia, qc, qf, zq = ia[inside], qc[inside], qf[inside], zq[inside]
+        ib = ids.take(qc + step_c)
+        diff = (ia != ib) & (ia > 0) & (ib > 0)
         if not diff.any():
             continue
-        ia, ib, za, zb = a[diff], b[diff], da[diff], db[diff]
-        flags[ia[zb < za - step]] = True
-        flags[ib[za < zb - step]] = True
+        ia, ib, zq = ia[diff], ib[diff], zq[diff]
+        zb = depth.take(qf[diff] + step_f)
+        flags[ia[zb < zq - step]] = True
+        flags[ib[zq < zb - step]] = True
     flags[0] = False
     return flags
 
@@ -264,14 +282,16 @@ def top_face_edges(geom: ViewGeometry, hm: Heightmap, unit: float, config: Heigh
     h = geom.height[v0:v1, u0:u1]
     d = geom.depth[v0:v1, u0:u1]
     av, au = geom.above_v - v0, geom.above_u - u0
-    ha, da = h[av, au], d[av, au]
+    f_above = geom.above_v * geom.depth.shape[1] + geom.above_u    # flat: take is faster
+    ha, da = np.ravel(geom.height).take(f_above), np.ravel(geom.depth).take(f_above)
     la = np.rint(ha / unit)
     tol = np.float32(0.002) + np.float32(3.0 * config.noise_per_m2) * da * da
     is_top = (la >= 1) & (np.abs(ha - la * unit) < np.minimum(tol, np.float32(0.3 * unit)))
+    fc = av * (u1 - u0) + au                # flat indices in the crop
     top8 = np.zeros(h.shape, dtype=np.uint8)
-    top8[av[is_top], au[is_top]] = 1
+    top8.reshape(-1)[fc[is_top]] = 1
     level = np.zeros(h.shape, dtype=np.float32)
-    level[av, au] = la
+    level.reshape(-1)[fc] = la
     # Only pixels on the border of the top faces can start an edge.
     border = cv2.subtract(top8, cv2.erode(top8, _CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=0))
     py, px = _nonzero(border[2:-2, 2:-2].view(bool))

@@ -21,14 +21,19 @@ BLOCKS = [("L", 1, 0.35, -0.15, 0.3), ("T", 1, 0.55, 0.1, 1.0), ("Z", 3, 0.40, 0
           ("A", 4, 0.60, -0.2, 0.2), ("P", 1, 0.30, 0.05, 1.3)]
 
 
-@pytest.fixture(scope="module")
-def scene_view():
-    scene = RenderScene([SceneBlock(SOMA[p], block_pose(SOMA[p], l, x, y, yaw)) for p, l, x, y, yaw in BLOCKS])
+def _render(blocks):
+    """The ceiling view of blocks (piece, label, x, y, yaw) and its true piece-index image."""
+    scene = RenderScene([SceneBlock(SOMA[p], block_pose(SOMA[p], l, x, y, yaw)) for p, l, x, y, yaw in blocks])
     view = scene.render(CEILING, X_CEIL)
     truth = np.full(view.labels.shape, -1)
-    for i, (p, *_rest) in enumerate(BLOCKS):
+    for i, (p, *_rest) in enumerate(blocks):
         truth[view.labels == i] = SOMA.index(p)
     return view, truth
+
+
+@pytest.fixture(scope="module")
+def scene_view():
+    return _render(BLOCKS)
 
 
 def test_calibrated_segmentation_survives_a_lighting_change(scene_view):
@@ -104,11 +109,7 @@ TWIN_BLOCKS = [("A", 1, 0.45, 0.02, 0.4), ("T", 6, 0.62, 0.22, 0.4), ("L", 20, 0
 
 @pytest.fixture(scope="module")
 def twin_scene():
-    scene = RenderScene([SceneBlock(SOMA[p], block_pose(SOMA[p], l, x, y, yaw)) for p, l, x, y, yaw in TWIN_BLOCKS])
-    view = scene.render(CEILING, X_CEIL)
-    truth = np.full(view.labels.shape, -1)
-    for i, (p, *_rest) in enumerate(TWIN_BLOCKS):
-        truth[view.labels == i] = SOMA.index(p)
+    view, truth = _render(TWIN_BLOCKS)
     seg = LabColorSegmenter.calibrate([view.rgb], [truth], SOMA.names, fallback=LabColorSegmenter.from_pieces(SOMA))
     return view, truth, seg
 

@@ -475,7 +475,7 @@ def _search_python(table: PlacementTable, fixed_piece: int, fixed_id: int, limit
 
 
 def _search_c(table: PlacementTable, fixed_piece: int, fixed_id: int, limit: int) -> np.ndarray:
-    masks = np.ascontiguousarray(table.masks, dtype=np.uint64)
+    masks = table.masks  # uint64 for <= 64 cells, the only case the C kernel takes
     raw = _exact_cover.search(
         masks, table.start, table.n_cells, table.n_pieces,
         int(masks[fixed_id]), fixed_piece, fixed_id, limit,
@@ -608,7 +608,7 @@ def _solve_compiled(shape: Shape, first: bool) -> SolveResult:
     sizes, n_orients, labels, cells, mirror, mats = _kernel_inputs(shape.pieces)
     ext = shape.extent
     piece, label, offset, rows, sols, fixes, group, fixed = _exact_cover.solve_all(
-        shape.__dict__.get("_cells_int32") or _cells_bytes(shape), ext,
+        _cells_bytes(shape), ext,
         sizes, n_orients, labels, cells, mirror, mats, 1 if first else 0,
     )
     n_pieces = len(shape.pieces)
@@ -640,8 +640,10 @@ def _solve_compiled(shape: Shape, first: bool) -> SolveResult:
 
 
 def _cells_bytes(shape: Shape) -> bytes:
-    data = np.ascontiguousarray(shape.cells_array, dtype=np.int32).tobytes()
-    shape.__dict__["_cells_int32"] = data
+    """The shape's cells as int32 bytes for the kernel, computed once per shape."""
+    data = shape.__dict__.get("_cells_int32")
+    if data is None:
+        data = shape.__dict__["_cells_int32"] = np.ascontiguousarray(shape.cells_array, dtype=np.int32).tobytes()
     return data
 
 

@@ -30,6 +30,7 @@ GOOD = "".join(f"{n}: [0.{k + 1}, 0.5, 0.9]\n" for k, n in enumerate("VLTZABP"))
     (["--views", "ten"], "argument --views: expected 1..9"),
     (["--extra-views", "-1"], "argument --extra-views: expected a whole number >= 0"),
     (["--assemblies", "x"], "argument --assemblies: expected a whole number >= 0"),
+    (["--repeat", "0"], "argument --repeat"),
     (["--palette", "/nonexistent/p.yaml"], "argument --palette: palette file '/nonexistent/p.yaml'"),
 ])
 def test_bad_arguments_are_one_line(argv, needle, capsys):
@@ -54,11 +55,12 @@ def test_small_run_with_a_palette_file_and_three_target_views(tmp_path, capsys):
     saved = tmp_path / "learned.yaml"
     code, out, _ = run(["perception", "--scenes", "1", "--shapes", "bridge", "--assemblies", "1",
                         "--views", "top3", "--palette", _write(tmp_path, GOOD),
-                        "--save-palette", str(saved)], capsys)
+                        "--save-palette", str(saved), "--repeat", "2"], capsys)
     assert code == 0
     assert "palette learned from one depth+colour survey" in out and saved.exists()
     assert "One 20-degree oblique wrist view" in out
     assert "views: top3 of the survey's nine" in out
+    assert "best of 2 per view (ms)" in out
     # Under every palette: no block typed wrongly without a flag, no empty cell seen.
     assert out.count("wrong type or orientation, unflagged   0") == 3
     assert "wrong, unflagged                     0" in out

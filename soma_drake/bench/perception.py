@@ -147,6 +147,10 @@ def add_arguments(p) -> None:
     p.add_argument("--assemblies", type=int_at_least(0), default=6, metavar="N",
                    help="random polycube assemblies of the pieces as held-out targets (default: 6)")
     p.add_argument("--no-oblique", action="store_true", help="skip the single 20-degree oblique views")
+    p.add_argument("--repeat", type=_positive_int, default=1, metavar="N",
+                   help="time every view's detection N times and also report the best of N per view: the "
+                        "view's own cost, without the pauses other processes cause on a shared machine "
+                        "(default: 1)")
 
 
 def _pose_errors(piece, truth, det):
@@ -349,6 +353,7 @@ def run(args) -> int:
     oblique_single, oblique_fused = _Stats(), _Stats()
     oblique_dups = [0, 0]
     view_times, view_cpu, rgb_times, fused_times, ov_times, cl_times = [], [], [], [], [], []
+    best_times: list[float] = []   # s, best of --repeat detections of each view
     slow_views: list[tuple[float, float, int, str, object]] = []   # (wall s, cpu s, seed, name, view)
     gc_in_detect = [0.0, 0.0]        # s spent collecting garbage inside detections, max one pass
     gc_mark = [None]
@@ -389,6 +394,15 @@ def run(args) -> int:
             return noisy_view(scene.render(wrist, X_TC, name=name), rng, depth_noise)
 
         survey = survey_blocks(capture, detector)
+        if args.repeat > 1:
+            # As survey_blocks detects them: the overview expecting every piece, close-ups none.
+            for i, (v, t) in enumerate(zip(survey.views, survey.view_times)):
+                runs = [t]
+                for _ in range(args.repeat - 1):
+                    t0 = time.perf_counter()
+                    detector.detect(v, expected=None if i else SOMA.names)
+                    runs.append(time.perf_counter() - t0)
+                best_times.append(min(runs))
         depth_stats.add(layout, survey.detections, args.verbose, "depth", seed)
         view_times += survey.view_times
         view_cpu += survey.view_cpu_times
@@ -489,6 +503,10 @@ def run(args) -> int:
     ct = np.array(view_cpu) * 1e3
     print(f"  {'  same, CPU time of this process (ms)':38s} median {np.median(ct):.1f}, 90% {np.percentile(ct, 90):.1f}, "
           f"max {ct.max():.1f}  ({len(vt)} views)")
+    if best_times:
+        bt = np.array(best_times) * 1e3
+        print(f"  {f'  best of {args.repeat} per view (ms)':38s} median {np.median(bt):.1f}, "
+              f"90% {np.percentile(bt, 90):.1f}, max {bt.max():.1f}")
     print(f"  {'  overview views (7 blocks) (ms)':38s} median {1e3 * np.median(ov_times):.1f}, "
           f"max {1e3 * np.max(ov_times):.1f}")
     if cl_times:

@@ -84,6 +84,28 @@ def test_a_servo_fault_is_a_clean_halt(fault, expect):
             driver.close()
 
 
+def test_a_few_lost_answers_are_ridden_out_and_a_mute_bus_halts(caplog):
+    # A serial bus loses a status packet now and then: up to max_missed_reads updates in a
+    # row keep the last reading; the driver goes on, and halts only when the servos stay mute.
+    with FakeDynamixel() as bus:
+        traj = PiecewisePolynomial.ZeroOrderHold([0.0, 100.0], np.array([[0.05, 0.05]]))
+        simulator, driver = gripper_loop(bus.port, traj, 0.0)
+        try:
+            simulator.Initialize()
+            simulator.AdvanceTo(0.2)
+            bus.call("drop", count=2)
+            simulator.AdvanceTo(0.6)
+            context = driver.GetMyContextFromRoot(simulator.get_context())
+            status = driver.GetOutputPort("status").Eval(context)
+            assert not status.halted and status.missed_reads == 0 and status.error == ""
+            assert "missed 1 of 3 allowed" in caplog.text  # the lost answers were noticed
+            bus.call("drop", count=1000)
+            with pytest.raises(DriverError, match=r"sync read: .*\(4 updates in a row\)"):
+                simulator.AdvanceTo(2.0)
+        finally:
+            driver.close()
+
+
 def test_a_missing_servo_or_port_is_one_clear_error():
     with FakeDynamixel(ids=(1,)) as bus:
         driver = DynamixelGripperSystem(DynamixelGripperDriver(port=bus.port, motor_ids=[1, 7]), GRIPPER)

@@ -14,7 +14,8 @@ status, 112 profile velocity, 116 goal position, 122 moving, 126 present current
 With torque on, the present position moves to the goal at the profile velocity (0.229
 rpm units; 46 rpm when 0). The finger servo (the first id) stops at `--object-tick` when
 closing onto an object and draws stall current there. Faults over stdin: overload
-(hardware error bit 5 on a motor, torque off, as the servo does), mute (no more answers).
+(hardware error bit 5 on a motor, torque off, as the servo does), mute (no more answers), drop
+(lose the answers to the next `count` requests).
 The process exits when stdin closes or after `--idle` s.
 """
 
@@ -94,6 +95,7 @@ class Motor:
         self.table[146] = 35
         self.pos = float(position)
         self.block_at = None  # tick an object stops the motor at, moving upwards
+        self.goals: tuple[int, int] | None = None  # lowest and highest goal position written
 
     def get(self, addr: int, size: int) -> int:
         return int.from_bytes(self.table[addr:addr + size], "little", signed=True)
@@ -105,6 +107,7 @@ class Motor:
             goal = int.from_bytes(data, "little", signed=True)
             if not self.get(52, 4) <= goal <= self.get(48, 4):
                 return ERR_RANGE
+            self.goals = (min(self.goals[0], goal), max(self.goals[1], goal)) if self.goals else (goal, goal)
         if addr <= 64 < addr + len(data) and self.table[70] and data[64 - addr]:
             return ERR_ALERT  # no torque while a hardware error is set (reboot clears it)
         self.table[addr:addr + len(data)] = data
@@ -138,6 +141,7 @@ class Bus:
         tty.setraw(self.slave)
         self.path = os.ttyname(self.slave)
         self.alive, self.muted = True, False
+        self.drop = 0  # answers still to lose (the `drop` command)
         self.packets = 0
         self.crc_errors = 0
         self.last_activity = time.monotonic()
@@ -180,6 +184,9 @@ class Bus:
                     continue
                 self.packets += 1
                 replies = self._handle(raw[4], unstuff(raw[7:-2]))
+                if self.drop and replies:
+                    self.drop -= 1  # a lossy bus: this request's answers are lost
+                    continue
                 if not self.muted:
                     for reply in replies:
                         os.write(self.master, reply)
@@ -229,11 +236,14 @@ class Bus:
                 m.table[70], m.table[64] = 0x20, 0
             elif name == "mute":
                 self.muted = True
+            elif name == "drop":
+                self.drop = int(cmd.get("count", 1))
             elif name != "state":
                 return {"error": f"unknown command {name!r}"}
             return {"port": self.path, "packets": self.packets, "crc_errors": self.crc_errors,
                     "motors": {str(i): {"position": m.get(132, 4), "goal": m.get(116, 4), "torque": m.table[64],
-                                        "error": m.table[70], "profile_velocity": m.get(112, 4)}
+                                        "error": m.table[70], "profile_velocity": m.get(112, 4),
+                                        "goal_range": list(m.goals or ())}
                                for i, m in self.motors.items()}}
 
 

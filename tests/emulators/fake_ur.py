@@ -146,6 +146,7 @@ class Controller:
         self.lock = threading.RLock()
         self.t0 = time.monotonic()
         self.q = np.array(q0, float)
+        self.q_min, self.q_max = self.q.copy(), self.q.copy()  # the joints' range so far
         self.qd = np.zeros(6)
         self.qdd = np.zeros(6)
         self.target = self.q.copy()
@@ -308,6 +309,7 @@ class Controller:
             self.qdd = dv / TICK
             self.qd = self.qd + dv
             self.q = self.q + self.qd * TICK
+            self.q_min, self.q_max = np.minimum(self.q_min, self.q), np.maximum(self.q_max, self.q)
             if self.mode == "stop" and not self.qd.any():
                 self.mode = "idle"
 
@@ -657,7 +659,7 @@ class Emulator:
         elif name != "state":
             return {"error": f"unknown command {name!r}"}
         with r.lock:
-            return {"q": r.q.tolist(), "qd": r.qd.tolist(), "target": r.target.tolist(),
+            return {"q": r.q.tolist(), "qd": r.qd.tolist(), "q_min": r.q_min.tolist(), "q_max": r.q_max.tolist(), "target": r.target.tolist(),
                     "runtime_state": r.runtime_state, "safety_mode": r.safety_mode, "mode": r.mode,
                     "watchdog_freq": r.watchdog_freq, "servo_count": r.servo_count, "offset": r.offset,
                     "payload": r.payload, "tcp": r.tcp, "events": list(r.events), "counts": dict(self.counts),

@@ -92,6 +92,9 @@ class DynamixelGripperDriver:
     tilt_limit: float = math.pi / 2  # rad
     profile_velocity: int = 200  # x 0.229 rpm
     rate: float = 50.0  # Hz
+    # Status reads in a row that may go unanswered before the driver halts (a serial bus
+    # drops a packet now and then; a mute servo halts within (max_missed_reads + 1) / rate s).
+    max_missed_reads: int = 3
 
     @property
     def control_period(self) -> float:

@@ -18,6 +18,7 @@ class GripperStatus:
     object_detected: bool = False  # the fingers stopped on something
     halted: bool = False
     commands_sent: int = 0
+    missed_reads: int = 0  # status reads in a row that got no answer (tolerated up to a limit)
     error: str = ""
 
     def __deepcopy__(self, memo):

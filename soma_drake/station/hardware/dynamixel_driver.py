@@ -19,6 +19,7 @@ from __future__ import annotations
 import atexit
 import dataclasses as dc
 import logging
+import time
 import math
 import weakref
 
@@ -70,9 +71,15 @@ def check_config(config: DynamixelGripperDriver, where: str) -> None:
         raise ConfigError(f"{where}.finger_ticks must be two different ticks 0..4095 [open, closed], got {t}")
     if not 0 < config.tilt_limit <= math.pi:
         raise ConfigError(f"{where}.tilt_limit must be in (0, pi] rad, got {config.tilt_limit}")
+    if not (isinstance(config.max_missed_reads, int) and 0 <= config.max_missed_reads <= 50):
+        raise ConfigError(f"{where}.max_missed_reads must be a whole number 0..50, got {config.max_missed_reads}")
     for name in ("rate",):
         if not (math.isfinite(getattr(config, name)) and getattr(config, name) > 0):
             raise ConfigError(f"{where}.{name} must be a positive number, got {getattr(config, name)}")
+
+
+class _BusMiss(DriverError):
+    """A status packet that did not come, or came corrupt: a bus drops one now and then."""
 
 
 class DynamixelGripperSystem(LeafSystem):
@@ -130,7 +137,7 @@ class DynamixelGripperSystem(LeafSystem):
     # ---- the bus -----------------------------------------------------------------------------
     def _check(self, result, error, what: str) -> None:
         if result != self._sdk.COMM_SUCCESS:
-            raise DriverError(f"{what}: {self._packet.getTxRxResult(result)}")
+            raise _BusMiss(f"{what}: {self._packet.getTxRxResult(result)}")
         if error & 0x7F:
             raise DriverError(f"{what}: {self._packet.getRxPacketError(error)}")
 
@@ -148,22 +155,32 @@ class DynamixelGripperSystem(LeafSystem):
         if not opened or not port.setBaudRate(self.config.baud):
             raise DriverError(f"{self.where}: cannot open the port at that baud rate")
         self._port, self._packet = port, sdk.PacketHandler(2.0)
+        packet = self._packet
+
+        def ask(call, *args):
+            """One transaction, retried when its answer is lost (up to max_missed_reads times)."""
+            for _ in range(self.config.max_missed_reads):
+                out = call(port, *args)
+                if out[-2] == sdk.COMM_SUCCESS:
+                    return out
+                self._drain()
+            return call(port, *args)
+
         try:
             for role, dxl in zip(("finger", "tilt"), self.config.motor_ids):
-                model, result, error = self._packet.ping(port, dxl)
+                model, result, error = ask(packet.ping, dxl)
                 if result != sdk.COMM_SUCCESS:
                     raise DriverError(f"{self.where}: no {role} servo with id {dxl} answers "
-                                      f"({self._packet.getTxRxResult(result)})")
-                mode, result, error = self._packet.read1ByteTxRx(port, dxl, ADDR_OPERATING_MODE)
+                                      f"({packet.getTxRxResult(result)})")
+                mode, result, error = ask(packet.read1ByteTxRx, dxl, ADDR_OPERATING_MODE)
                 self._check(result, error, f"{self.where}: id {dxl} operating mode")
                 if mode != POSITION_MODE:
-                    self._check(*self._packet.write1ByteTxRx(port, dxl, ADDR_TORQUE, 0), f"{self.where}: id {dxl}")
-                    self._check(*self._packet.write1ByteTxRx(port, dxl, ADDR_OPERATING_MODE, POSITION_MODE),
+                    self._check(*ask(packet.write1ByteTxRx, dxl, ADDR_TORQUE, 0), f"{self.where}: id {dxl}")
+                    self._check(*ask(packet.write1ByteTxRx, dxl, ADDR_OPERATING_MODE, POSITION_MODE),
                                 f"{self.where}: id {dxl} set position mode")
-                self._check(*self._packet.write4ByteTxRx(port, dxl, ADDR_PROFILE_VELOCITY,
-                                                         self.config.profile_velocity),
+                self._check(*ask(packet.write4ByteTxRx, dxl, ADDR_PROFILE_VELOCITY, self.config.profile_velocity),
                             f"{self.where}: id {dxl} profile velocity")
-                self._check(*self._packet.write1ByteTxRx(port, dxl, ADDR_TORQUE, 1), f"{self.where}: id {dxl} torque")
+                self._check(*ask(packet.write1ByteTxRx, dxl, ADDR_TORQUE, 1), f"{self.where}: id {dxl} torque")
         except DriverError:
             self.close()
             raise
@@ -171,6 +188,15 @@ class DynamixelGripperSystem(LeafSystem):
         for dxl in self.config.motor_ids:
             self._reader.addParam(dxl)
         log.info("%s: connected (ids %s)", self.where, self.config.motor_ids)
+
+    def _drain(self, wait: float = 0.02) -> None:
+        """Drops what is left on the line after a lost answer: a late answer read as the
+        next request's would put every later transaction out of step."""
+        try:
+            time.sleep(wait)
+            self._port.clearPort()
+        except Exception:  # the port may be gone: the next transaction says so
+            pass
 
     def close(self) -> None:
         port, self._port = self._port, None
@@ -186,11 +212,11 @@ class DynamixelGripperSystem(LeafSystem):
         """(current A, velocity tick/s, position tick) of each servo."""
         result = self._reader.txRxPacket()
         if result != self._sdk.COMM_SUCCESS:
-            raise DriverError(f"sync read: {self._packet.getTxRxResult(result)}")
+            raise _BusMiss(f"sync read: {self._packet.getTxRxResult(result)}")
         out = []
         for dxl in self.config.motor_ids:
             if not self._reader.isAvailable(dxl, ADDR_PRESENT, 10):
-                raise DriverError(f"sync read: no data from id {dxl}")
+                raise _BusMiss(f"sync read: no data from id {dxl}")
             raw = [self._reader.getData(dxl, ADDR_PRESENT + k, 1) for k in range(10)]
             data = bytes(raw)
             current = int.from_bytes(data[0:2], "little", signed=True) * CURRENT_UNIT
@@ -243,7 +269,17 @@ class DynamixelGripperSystem(LeafSystem):
             held = closing and abs(cf) > 0.5  # stalled on something while closing
             s = _State(self.opening_of(pf), vf * per_tick, (pt - self.config.tilt_zero) * 2 * math.pi / TICKS_PER_TURN,
                        vt * 2 * math.pi / TICKS_PER_TURN, abs(cf) * FORCE_PER_AMP if closing else 0.0, goal,
-                       dc.replace(s.status, connected=True, object_detected=held, commands_sent=sent))
+                       dc.replace(s.status, connected=True, object_detected=held, commands_sent=sent, missed_reads=0))
+        except _BusMiss as e:
+            # Tolerated up to max_missed_reads updates in a row (the outputs keep the last
+            # reading); a servo that stays mute halts the driver.
+            missed = s.status.missed_reads + 1
+            self._drain()
+            if missed > self.config.max_missed_reads:
+                fault = f"{e} ({missed} updates in a row)"
+            else:
+                log.warning("%s: %s (missed %d of %d allowed)", self.where, e, missed, self.config.max_missed_reads)
+                s = dc.replace(s, status=dc.replace(s.status, missed_reads=missed))
         except DriverError as e:
             fault = str(e)
         except OSError as e:  # the serial device went away

@@ -33,6 +33,7 @@ from soma_drake.core.layout import (DEFAULT_REACH, DEFAULT_TARGET, BlockPose, La
 from soma_drake.core.pieces import DEFAULT_UNIT, SOMA, Piece, PieceSet
 from soma_drake.core.shapes import Shape
 from soma_drake.errors import ConfigError, LayoutError, SomaError
+from soma_drake.station.faults import FaultConfig, check_faults
 from soma_drake.station.hardware.configs import (DynamixelGripperDriver, GPhoto2Camera, RealSenseCamera,
                                                  ReplayCamera, Robotiq2f85Driver, UrRtdeDriver)
 from soma_drake.models.paths import data_dir
@@ -148,6 +149,9 @@ class Scenario:
     arm_limits: ArmLimits = dc.field(default_factory=ArmLimits)
     cameras: dict[str, CameraConfig] = dc.field(default_factory=dict)
     visualization: VisualizationConfig = dc.field(default_factory=VisualizationConfig)
+    #: Faults injected into the simulated station (soma_drake.station.faults), by YAML tag:
+    #: `[!Nudge {after_release: 2, dx: 0.01}, !Slip {grasp: 1}, !NoiseBurst {camera: cam_wrist}]`.
+    faults: list[FaultConfig] = dc.field(default_factory=list)
 
     # ---- derived values, resolved once, validated ----------------------------------
     # The piece set, target shape and layout are resolved on first use and kept on the
@@ -335,6 +339,7 @@ class Scenario:
                     raise ConfigError(f"scenario cameras.{name}.{field}: must be identity (the station "
                                       f"reports the camera pose as {name}.X_WC = X_WB); pose the camera with X_PB")
         self.layout()
+        check_faults(self.faults, cameras=self.cameras, pieces=[p.name for p, *_ in self.block_layout()])
         return self
 
 

@@ -59,6 +59,7 @@ from soma_drake.errors import ConfigError
 from soma_drake.models.blocks import add_blocks
 from soma_drake.models.grippers import TILT_SPEED, add_gripper, finger_joint_names, tilt_joint_names
 from soma_drake.models.paths import MODELS_DIR, PACKAGE_NAME, add_package
+from soma_drake.station.faults import add_fault_injector, wrap_depth
 from soma_drake.station.scenario import GripperSimDriver, Scenario, Ur5eSimDriver
 
 log = logging.getLogger(__name__)
@@ -302,7 +303,7 @@ NULL_LCM_URL = "memq://null"
 
 
 def _apply_cameras(builder: DiagramBuilder, plant: MultibodyPlant, scene_graph: SceneGraph,
-                   scenario: Scenario, lcm: DrakeLcm) -> None:
+                   scenario: Scenario, lcm: DrakeLcm, faults=None) -> None:
     for name, camera in scenario.cameras.items():
         try:
             ApplyCameraConfig(config=camera, builder=builder, plant=plant, scene_graph=scene_graph, lcm=lcm)
@@ -312,7 +313,8 @@ def _apply_cameras(builder: DiagramBuilder, plant: MultibodyPlant, scene_graph: 
         if camera.rgb:
             builder.ExportOutput(sensor.color_image_output_port(), f"{name}.rgb_image")
         if camera.depth:
-            builder.ExportOutput(sensor.depth_image_32F_output_port(), f"{name}.depth_image")
+            builder.ExportOutput(wrap_depth(builder, faults, name, sensor.depth_image_32F_output_port()),
+                                 f"{name}.depth_image")
         if camera.label:
             builder.ExportOutput(sensor.label_image_output_port(), f"{name}.label_image")
         builder.ExportOutput(sensor.body_pose_in_world_output_port(), f"{name}.X_WC")
@@ -343,8 +345,9 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram:
             raise ConfigError(f"scenario model_drivers.{name}: {type(driver).__name__} has no simulation")
         apply(driver, name, builder, plant, instances, scenario)
 
+    faults = add_fault_injector(builder, plant, scenario, instances)  # None without scenario.faults
     lcm = DrakeLcm(NULL_LCM_URL)
-    _apply_cameras(builder, plant, scene_graph, scenario, lcm)
+    _apply_cameras(builder, plant, scene_graph, scenario, lcm, faults)
     if meshcat is not None:
         ApplyVisualizationConfig(scenario.visualization, builder, plant=plant, scene_graph=scene_graph,
                                  meshcat=meshcat, lcm=lcm)

@@ -41,6 +41,9 @@ def build_parser() -> OneLineErrorParser:
     p.add_argument("--strategy", choices=("first", "best"), default="first", help="planner strategy (default: first)")
     p.add_argument("--out", type=output_dir, default=Path("out/sim"), metavar="DIR",
                    help="output directory (default: out/sim; made if missing)")
+    p.add_argument("--faults", default=None, metavar="none|random|NAME,...",
+                   help="inject faults (soma_drake.station.faults): nudge, knock_over, slip, noise_burst, "
+                        "dropped_depth, late_frame, or random (one seeded by the scenario's seed)")
     p.add_argument("--meshcat", action="store_true", help="serve a live Meshcat view while it runs")
     p.add_argument("--no-replay", dest="replay", action="store_false", help="skip the Meshcat HTML replay")
     return p
@@ -58,7 +61,14 @@ def load(args):
         changes["random_seed"] = args.seed
     if args.gripper is not None:
         changes["gripper"] = args.gripper
-    return dc.replace(scenario, **changes).validate() if changes else scenario
+    scenario = dc.replace(scenario, **changes).validate() if changes else scenario
+    if args.faults is not None:
+        from soma_drake.station.faults import faults_from_names
+
+        faults = faults_from_names(args.faults, seed=scenario.random_seed, n_blocks=len(scenario.layout().blocks),
+                                   cameras=[n for n, c in scenario.cameras.items() if c.depth])
+        scenario = dc.replace(scenario, faults=faults).validate()
+    return scenario
 
 
 @dc.dataclass
@@ -86,6 +96,7 @@ def run_assembly(scenario, out: Path, *, strategy: str = "first", replay: bool =
     from soma_drake.core.planner import plan_assembly
     from soma_drake.report import MeshcatReplay, Progress, describe_controller, planned_poses_from_moves, write_run
     from soma_drake.station.execution import make_checker, plan_motions, station_arm
+    from soma_drake.station.faults import injected_faults
     from soma_drake.station.sim_station import station_plant
     from soma_drake.systems.controller import make_controlled_station
 
@@ -134,6 +145,7 @@ def run_assembly(scenario, out: Path, *, strategy: str = "first", replay: bool =
 
     info = dict(extra or {})
     info.update({
+        "faults": injected_faults(station, root),
         "shape": scenario.shape().name, "arm": scenario.arm, "gripper": scenario.gripper, "seed": scenario.random_seed,
         "strategy": strategy, "moves": len(plan.moves), "blocks": n_blocks, "regrasps": plan.regrasps,
         "verified": verification.ok, "verify_time_s": verify_s,

@@ -122,6 +122,7 @@ def test_slip_lets_the_held_block_slide_in_the_grasp():
     (record,) = injected_faults(station, root)
     assert record["kind"] == "slip" and record["block"] == "block_T"
     assert lift.t0 < record["time"] < hold.t1
+    assert record["slid_in_grasp_mm"][2] < -2.0  # the injector's own account agrees
     slid = p_end - p_start
     assert slid[2] < -2e-3, slid  # slid down, out of the pads along -z_G, by more than 2 mm
     assert np.linalg.norm(slid[:2]) < 3e-3

@@ -1,98 +1,268 @@
-"""`python -m soma_drake.bench sim`: whole assemblies in the physics simulation, open loop.
+"""`python -m soma_drake.bench sim`: campaigns of whole assemblies in the physics simulation, through Dask.
 
-For every shape, gripper and seeded random layout: `soma_drake.sim.run_assembly` plans from
-ground truth, times and verifies every move, simulates the assembly and reads the blocks back
-from the plant. Prints one row per trial (success, worst block error, simulated assembly time,
-wall time, planning and trajectory-building time, verification time, path length, minimum
-clearance) and a summary per shape and gripper; `--json OUT` writes every trial.
+For every shape, gripper and seeded random layout (and, with `--faults`, the faults of each
+trial: none, one seeded `random` fault, or named kinds) one trial: a scenario YAML text is
+made here, and a Dask worker (`dask.distributed.LocalCluster` on this machine, processes of
+one thread each, or the cluster at `--scheduler ADDRESS`) parses it and runs
+`soma_drake.sim.run_assembly` on it: plan from ground truth, time and verify every move,
+simulate the assembly (with the faults injected into the station) and read the blocks back
+from the plant. A trial that raises (no plan, a move refused by the verification, a bad
+scenario) is a failed trial with its one-line reason. `--workers 0` runs the same trial
+function in this process, one after the other.
+
+Prints a progress bar over the trials (stderr), then one row per trial (success, worst block
+error, simulated assembly time, wall time of the trial, planning and trajectory-building time,
+verification time, path length, minimum clearance, faults injected, recoveries) and a summary
+per shape and gripper; `--json OUT` writes `{"trials": [...], "campaign": {...}}`.
 """
 
 from __future__ import annotations
 
 import dataclasses as dc
 import json
+import logging
+import os
 import statistics
-import tempfile
+import sys
+import time
 from pathlib import Path
 
 from soma_drake.cli import check_output_file, int_at_least
 from soma_drake.core.shapes import library_names
 from soma_drake.errors import ConfigError, SomaError
 
-HELP = "simulate whole assemblies open loop: success, assembly time, wall time per shape and gripper"
+HELP = "simulate campaigns of whole assemblies through Dask: success, assembly and wall time per shape and gripper"
+
+#: Worker processes of the default LocalCluster: the machine's cores, at most 2.
+DEFAULT_WORKERS = max(1, min(2, os.cpu_count() or 1))
 
 
 def add_arguments(p) -> None:
-    p.add_argument("--shapes", nargs="*", default=["cube"], help="library shapes, or 'all' (default: cube)")
+    p.add_argument("--shapes", nargs="*", default=None,
+                   help="library shapes or shape files, or 'all' (default: the scenario's target_shape, cube)")
     p.add_argument("--grippers", nargs="*", default=["2dof", "1dof"], choices=("2dof", "1dof"))
     p.add_argument("--seeds", type=int_at_least(1), default=1, help="layouts per shape (default: 1)")
     p.add_argument("--seed0", type=int_at_least(0), default=0, help="first seed (default: 0)")
     p.add_argument("--strategy", choices=("first", "best"), default="first")
+    p.add_argument("--faults", default="none", metavar="none|random|NAME,...",
+                   help="faults per trial: none (default), random (one seeded fault), or kinds "
+                        "(nudge, knock_over, slip, noise_burst, dropped_depth, late_frame)")
+    p.add_argument("--scenario_text", default="{}", metavar="YAML",
+                   help="overrides of the default scenario for every trial, e.g. '{pieces: my_pieces.json}'")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="a running Dask scheduler (tcp://host:8786); default: a LocalCluster here")
+    p.add_argument("--workers", type=int_at_least(0), default=DEFAULT_WORKERS,
+                   help=f"worker processes of the LocalCluster (default: {DEFAULT_WORKERS}); 0: run in this process")
     p.add_argument("--json", type=check_output_file, default=None, metavar="OUT", help="write every trial as JSON")
     p.add_argument("--out", default=None, metavar="DIR",
                    help="keep each trial's report.json and time_split.png under DIR/<shape>_<gripper>_<seed>")
 
 
+@dc.dataclass(frozen=True)
+class TrialSpec:
+    """One trial: what the table shows of it, and the scenario YAML text the worker runs."""
+
+    shape: str
+    gripper: str
+    seed: int
+    faults: tuple[str, ...]
+    scenario_text: str
+    strategy: str = "first"
+    out: str | None = None
+
+    @property
+    def key(self) -> str:
+        return f"{self.shape}/{self.gripper}/{self.seed}"
+
+
 def _shapes(names: list[str]) -> list[str]:
     known = library_names()
     names = known if names == ["all"] else names
-    bad = [n for n in names if n not in known]
+    bad = [n for n in names if n not in known and not Path(n).is_file()]
     if bad:
-        raise ConfigError(f"--shapes: unknown library shape(s) {', '.join(bad)}; known: {', '.join(known)}, all")
+        raise ConfigError(f"--shapes: unknown library shape(s) {', '.join(bad)}; known: {', '.join(known)}, all "
+                          "(or a shape file)")
     return names
 
 
-def run(args) -> int:
-    from soma_drake.report import Progress
-    from soma_drake.sim import run_assembly
-    from soma_drake.station.scenario import DEFAULT_NAME, load_scenario
+def trial_specs(args) -> list[TrialSpec]:
+    """The campaign's trials, each with its whole scenario as YAML text (cameras off: the
+    open loop plans from ground truth). Every scenario is validated here, so a bad shape,
+    scenario text or fault name is one ConfigError before any worker starts."""
+    from soma_drake.station.faults import fault_name, faults_from_names
+    from soma_drake.station.scenario import DEFAULT_NAME, load_scenario, scenario_to_yaml
 
-    shapes = _shapes(args.shapes)
-    base = load_scenario(None, DEFAULT_NAME)
-    trials = []
-    header = (f"{'shape':<10}{'gripper':>8}{'seed':>5}{'ok':>4}{'worst mm':>9}{'sim s':>7}{'wall s':>7}"
-              f"{'rtf':>6}{'plan ms':>8}{'traj ms/move':>13}{'verify s':>9}{'path m':>7}{'clear mm':>9}")
-    print(header)
-    for name in shapes:
+    base = load_scenario(None, DEFAULT_NAME, args.scenario_text)
+    specs = []
+    for name in [base.target_shape] if args.shapes is None else _shapes(args.shapes):
         for gripper in args.grippers:
             for seed in range(args.seed0, args.seed0 + args.seeds):
                 scenario = dc.replace(base, target_shape=name, gripper=gripper, random_seed=seed,
                                       cameras={}).validate()
-                out = Path(args.out) / f"{name}_{gripper}_{seed}" if args.out else Path(tempfile.mkdtemp())
-                row = {"shape": name, "gripper": gripper, "seed": seed}
-                try:
-                    result = run_assembly(scenario, out, strategy=args.strategy, replay=False,
-                                          progress=Progress(tty=False, plain_interval=1e9))
-                except SomaError as e:
-                    row.update(success=False, error=" ".join(str(e).split()))
-                    print(f"{name:<10}{gripper:>8}{seed:>5}  FAILED before simulating: {row['error']}")
-                    trials.append(row)
-                    continue
-                r = result.report
-                worst = max((b["position_error_mm"] for b in r["per_block"]), default=0.0)
-                row.update(success=result.success, worst_block_mm=worst,
-                           simulated_assembly_time_s=r["simulated_assembly_time_s"], wall_time_s=r["wall_time_s"],
-                           realtime_factor=r["realtime_factor"], planning_time_ms=r["planning_time_ms"],
-                           trajectory_build_ms_per_move=r["trajectory_build_ms_per_move"],
-                           verify_time_s=r["verify_time_s"], path_length_m=r["path_length_m"],
-                           min_clearance_m=r["min_clearance_m"], moves=r["moves"], regrasps=r["regrasps"])
-                trials.append(row)
-                print(f"{name:<10}{gripper:>8}{seed:>5}{'yes' if result.success else 'NO':>4}{worst:>9.2f}"
-                      f"{row['simulated_assembly_time_s']:>7.1f}{row['wall_time_s']:>7.1f}"
-                      f"{row['realtime_factor'] or 0:>6.2f}{row['planning_time_ms']:>8.1f}"
-                      f"{row['trajectory_build_ms_per_move']:>13.0f}{row['verify_time_s']:>9.1f}"
-                      f"{row['path_length_m']:>7.2f}{1e3 * (row['min_clearance_m'] or 0):>9.2f}", flush=True)
+                faults = faults_from_names(args.faults, seed=seed, n_blocks=len(scenario.layout().blocks),
+                                           cameras=[])
+                scenario = dc.replace(scenario, faults=faults).validate()
+                label = scenario.shape().name
+                out = str(Path(args.out) / f"{label}_{gripper}_{seed}") if args.out else None
+                specs.append(TrialSpec(label, gripper, seed, tuple(fault_name(f) for f in faults),
+                                       scenario_to_yaml(scenario), args.strategy, out))
+    return specs
+
+
+def run_trial(spec: TrialSpec) -> dict:
+    """Runs one trial (in a Dask worker, or here): parses the scenario text, runs the
+    assembly, and returns its row. A SomaError (no plan, a refused move, a bad scenario) is
+    a failed trial with the error's one line, not an exception."""
+    import io
+    import tempfile
+
+    from soma_drake.report import Progress
+    from soma_drake.sim import run_assembly
+    from soma_drake.station.scenario import load_scenario
+
+    for name in ("soma_drake", "drake"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+    row = {"shape": spec.shape, "gripper": spec.gripper, "seed": spec.seed, "faults": list(spec.faults)}
+    wall0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="soma_trial_") as tmp:
+        try:
+            scenario = load_scenario(None, None, spec.scenario_text)
+            result = run_assembly(scenario, Path(spec.out) if spec.out else Path(tmp), strategy=spec.strategy,
+                                  replay=False, progress=Progress(io.StringIO(), tty=False, plain_interval=1e9))
+        except SomaError as e:
+            row.update(success=False, error=" ".join(str(e).split()), wall_time_s=time.perf_counter() - wall0,
+                       injected_faults=[], recoveries=[])
+            return row
+    r = result.report
+    worst = max((b["position_error_mm"] for b in r["per_block"]), default=0.0)
+    row.update(success=result.success, worst_block_mm=worst,
+               simulated_assembly_time_s=r["simulated_assembly_time_s"], wall_time_s=time.perf_counter() - wall0,
+               realtime_factor=r["realtime_factor"], planning_time_ms=r["planning_time_ms"],
+               trajectory_build_ms_per_move=r["trajectory_build_ms_per_move"],
+               verify_time_s=r["verify_time_s"], path_length_m=r["path_length_m"],
+               min_clearance_m=r["min_clearance_m"], moves=r["moves"], regrasps=r["regrasps"],
+               injected_faults=r.get("faults", []), recoveries=r.get("recoveries", []))
+    return row
+
+
+def _failed(spec: TrialSpec, error: BaseException) -> dict:
+    """The row of a trial whose worker raised something other than a SomaError (a bug, a
+    killed worker): failed, with the exception's type and first line."""
+    text = " ".join(str(error).split()) or "(no message)"
+    return {"shape": spec.shape, "gripper": spec.gripper, "seed": spec.seed, "faults": list(spec.faults),
+            "success": False, "error": f"{type(error).__name__}: {text}", "injected_faults": [], "recoveries": []}
+
+
+def run_campaign(specs: list[TrialSpec], *, workers: int = DEFAULT_WORKERS, scheduler: str | None = None,
+                 progress: bool = True) -> tuple[list[dict], dict]:
+    """Runs every trial through Dask (a LocalCluster of `workers` single-threaded processes, or
+    the scheduler at `scheduler`; workers=0: in this process) with a progress bar over the
+    trials; returns the rows in the order of `specs` and a description of the run."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(specs), desc="trials", unit="trial", file=sys.stderr, disable=not progress,
+               mininterval=0.5, dynamic_ncols=True)
+    rows: dict[str, dict] = {}
+    wall0 = time.perf_counter()
+
+    def done(spec: TrialSpec, row: dict) -> None:
+        rows[spec.key] = row
+        bar.set_postfix_str(f"{spec.key} {'ok' if row['success'] else 'FAILED'}", refresh=False)
+        bar.update(1)
+
+    if scheduler is None and workers == 0:
+        where = "in process"
+        for spec in specs:
+            try:
+                done(spec, run_trial(spec))
+            except Exception as e:  # noqa: BLE001 - a trial's bug fails the trial, not the campaign
+                done(spec, _failed(spec, e))
+    else:
+        from dask.distributed import Client, LocalCluster, as_completed
+
+        cluster = None
+        if scheduler is None:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=logging.ERROR)
+            where = f"LocalCluster, {workers} worker process{'es' if workers > 1 else ''}"
+        else:
+            where = f"scheduler {scheduler}"
+        try:
+            with Client(cluster if cluster is not None else scheduler) as client:
+                if cluster is None:
+                    where += f", {len(client.scheduler_info()['workers'])} workers"
+                futures = client.map(run_trial, specs, key=[f"trial-{s.key}" for s in specs], pure=False)
+                spec_of = {f.key: s for f, s in zip(futures, specs)}
+                for future in as_completed(futures):
+                    spec = spec_of[future.key]
+                    try:
+                        done(spec, future.result())
+                    except Exception as e:  # noqa: BLE001 - a killed worker or a bug fails this trial only
+                        done(spec, _failed(spec, e))
+        except OSError as e:
+            raise ConfigError(f"--scheduler {scheduler}: cannot connect ({' '.join(str(e).split())})") from None
+        finally:
+            if cluster is not None:
+                cluster.close()
+    bar.close()
+    run = {"where": where, "trials": len(specs), "succeeded": sum(r["success"] for r in rows.values()),
+           "wall_time_s": time.perf_counter() - wall0}
+    return [rows[s.key] for s in specs], run
+
+
+def _print_table(trials: list[dict]) -> None:
+    print(f"{'shape':<10}{'gripper':>8}{'seed':>5}{'ok':>4}{'worst mm':>9}{'sim s':>7}{'wall s':>7}"
+          f"{'rtf':>6}{'plan ms':>8}{'traj ms/move':>13}{'verify s':>9}{'path m':>7}{'clear mm':>9}"
+          f"{'rec':>4}  faults")
+    for t in trials:
+        fired = ",".join(f"{f['kind']}@{f['time']:.1f}s" for f in t.get("injected_faults", [])) or "-"
+        head = f"{t['shape']:<10}{t['gripper']:>8}{t['seed']:>5}"
+        if "simulated_assembly_time_s" not in t:
+            print(f"{head}  FAILED before simulating: {t['error']}")
+            continue
+        print(f"{head}{'yes' if t['success'] else 'NO':>4}{t['worst_block_mm']:>9.2f}"
+              f"{t['simulated_assembly_time_s']:>7.1f}{t['wall_time_s']:>7.1f}"
+              f"{t['realtime_factor'] or 0:>6.2f}{t['planning_time_ms']:>8.1f}"
+              f"{t['trajectory_build_ms_per_move']:>13.0f}{t['verify_time_s']:>9.1f}"
+              f"{t['path_length_m']:>7.2f}{1e3 * (t['min_clearance_m'] or 0):>9.2f}"
+              f"{len(t['recoveries']):>4}  {fired}")
+
+
+def summary(trials: list[dict]) -> list[dict]:
+    """Per shape and gripper: trials, successes, simulated assembly time (mean, min, max),
+    trial wall time (mean), faults injected and recoveries used."""
+    out = []
+    for key in dict.fromkeys((t["shape"], t["gripper"]) for t in trials):
+        rows = [t for t in trials if (t["shape"], t["gripper"]) == key]
+        times = [t["simulated_assembly_time_s"] for t in rows if "simulated_assembly_time_s" in t]
+        walls = [t["wall_time_s"] for t in rows if "wall_time_s" in t]
+        out.append({"shape": key[0], "gripper": key[1], "trials": len(rows),
+                    "succeeded": sum(t["success"] for t in rows),
+                    "simulated_assembly_time_s": None if not times else
+                    {"mean": statistics.fmean(times), "min": min(times), "max": max(times)},
+                    "wall_time_s_mean": statistics.fmean(walls) if walls else None,
+                    "faults_injected": sum(len(t.get("injected_faults", [])) for t in rows),
+                    "recoveries": sum(len(t.get("recoveries", [])) for t in rows)})
+    return out
+
+
+def run(args) -> int:
+    specs = trial_specs(args)
+    trials, campaign = run_campaign(specs, workers=args.workers, scheduler=args.scheduler)
+    _print_table(trials)
+    rows = summary(trials)
     print("\nsummary")
-    for name in shapes:
-        for gripper in args.grippers:
-            rows = [t for t in trials if t["shape"] == name and t["gripper"] == gripper]
-            ok = [t for t in rows if t["success"]]
-            times = [t["simulated_assembly_time_s"] for t in rows if "simulated_assembly_time_s" in t]
-            line = f"{name:<10}{gripper:>8}  success {len(ok)}/{len(rows)}"
-            if times:
-                line += f", simulated {statistics.fmean(times):.1f} s mean ({min(times):.1f}-{max(times):.1f})"
-            print(line)
+    for s in rows:
+        line = f"{s['shape']:<10}{s['gripper']:>8}  success {s['succeeded']}/{s['trials']}"
+        if s["simulated_assembly_time_s"]:
+            t = s["simulated_assembly_time_s"]
+            line += f", simulated {t['mean']:.1f} s mean ({t['min']:.1f}-{t['max']:.1f})"
+        if s["faults_injected"]:
+            line += f", {s['faults_injected']} faults injected, {s['recoveries']} recoveries"
+        print(line)
+    print(f"{campaign['trials']} trials ({campaign['where']}) in {campaign['wall_time_s']:.1f} s wall")
     if args.json:
-        Path(args.json).write_text(json.dumps({"trials": trials}, indent=1) + "\n")
+        campaign.update(faults=args.faults, strategy=args.strategy, summary=rows)
+        Path(args.json).write_text(json.dumps({"trials": trials, "campaign": campaign}, indent=1) + "\n")
         print(f"wrote {args.json}")
     return 0 if all(t["success"] for t in trials) else 1

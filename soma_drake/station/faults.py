@@ -249,6 +249,7 @@ class _Active:
     lift: float = 0.0
     q_hold: typing.Any = None  # finger positions at a slip
     frame: typing.Any = None   # the stale depth image of a late frame
+    record: int = -1           # index of its record
 
 
 @dc.dataclass
@@ -383,11 +384,11 @@ def make_fault_injector(plant, faults: list, *, blocks: list, pieces: list, unit
             X = self.get_input_port(0).Eval(context)
             return [X[i].GetAsMatrix4() for i in self._body_index]
 
+        def _X_WG(self, context) -> np.ndarray:
+            return self.get_input_port(0).Eval(context)[self._palm].GetAsMatrix4() @ self._X_FG
+
         def _p_WG(self, context) -> typing.Optional[np.ndarray]:
-            if not self._has_gripper:
-                return None
-            X_WF = self.get_input_port(0).Eval(context)[self._palm].GetAsMatrix4()
-            return (X_WF @ self._X_FG)[:3, 3]
+            return self._X_WG(context)[:3, 3] if self._has_gripper else None
 
         def _opening(self, context) -> float:
             x = self.GetInputPort("gripper.state").Eval(context)
@@ -437,7 +438,8 @@ def make_fault_injector(plant, faults: list, *, blocks: list, pieces: list, unit
             if isinstance(f, Slip):
                 if s.grasps == f.grasp and s.held >= 0 and poses[s.held][2, 3] > s.pick_z + f.lift:
                     x = self.GetInputPort("gripper.state").Eval(context)
-                    s.active[i] = _Active(i, t, t + f.duration, body=s.held, X0=poses[s.held].copy(),
+                    X_GB = np.linalg.inv(self._X_WG(context)) @ poses[s.held]
+                    s.active[i] = _Active(i, t, t + f.duration, body=s.held, X0=X_GB,
                                           q_hold=np.array([x[j] for j in self._finger_q]))
                     record["block"] = self._names[s.held]
                     self._fire(s, i, record, t, f"grip let down to {f.friction_scale:g} of its friction "
@@ -502,15 +504,19 @@ def make_fault_injector(plant, faults: list, *, blocks: list, pieces: list, unit
         def _fire(self, s: _State, i: int, record: dict, t: float, what: str) -> None:
             s.status[i] = "active"
             record.update(time=round(t, 4), what=what)
+            s.active[i].record = len(s.records)
             s.records.append(record)
             log.info("fault %s at %.3f s: %s", record["name"], t, what)
 
         def _finish(self, context, s: _State, i: int, poses, t: float) -> None:
             s.status[i] = "done"
             a = s.active.pop(i)
-            record = next(r for r in s.records if r["name"] == fault_name(self.faults[i]) and "end_time" not in r)
+            record = s.records[a.record]
             record["end_time"] = round(t, 4)
-            if a.body >= 0 and a.X0 is not None:
+            if isinstance(self.faults[i], Slip):  # the slide in the grasp frame G (z_G up to the wrist)
+                X_GB = np.linalg.inv(self._X_WG(context)) @ poses[a.body]
+                record["slid_in_grasp_mm"] = [round(1e3 * v, 2) for v in X_GB[:3, 3] - a.X0[:3, 3]]
+            elif a.body >= 0 and a.X0 is not None:
                 X, c = poses[a.body], self._com[a.body]
                 d = (X[:3, :3] @ c + X[:3, 3]) - (a.X0[:3, :3] @ c + a.X0[:3, 3])  # of the centre of mass
                 R = X[:3, :3] @ a.X0[:3, :3].T

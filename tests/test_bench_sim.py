@@ -7,7 +7,7 @@ import json
 import pytest
 
 from soma_drake.bench.__main__ import main
-from soma_drake.bench.sim import TrialSpec, run_campaign, run_trial
+from soma_drake.bench.sim import TrialSpec, run_campaign
 from soma_drake.core.pieces import SOMA
 
 TARGET = "; name: vl\n###\n###\n\n#..\n...\n"  # an L and a V, the V standing on the L
@@ -62,12 +62,20 @@ def test_campaign_of_two_trials_on_a_local_cluster(vl_text, tmp_path, capsys):
 
 
 def test_a_trial_that_raises_is_a_failed_trial_through_dask():
+    """Through the default LocalCluster, through a running cluster's --scheduler address, and
+    in this process (--workers 0): the same row, and the campaign goes on."""
+    from dask.distributed import LocalCluster
+
     bad = TrialSpec("cube", "2dof", 0, (), "{target_shape: no_such_shape}")
     rows, run = run_campaign([bad], workers=1, progress=False)
     (row,) = rows
     assert row["success"] is False and "no_such_shape" in row["error"] and "\n" not in row["error"]
     assert run["succeeded"] == 0 and run["where"] == "LocalCluster, 1 worker process"
-    assert run_trial(bad)["error"] == row["error"]  # the same function in this process
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        rows, run = run_campaign([bad], scheduler=cluster.scheduler_address, progress=False)
+    assert rows[0]["error"] == row["error"] and run["where"] == f"scheduler {cluster.scheduler_address}, 1 workers"
+    rows, run = run_campaign([bad], workers=0, progress=False)
+    assert rows[0]["error"] == row["error"] and run["where"] == "in process"
 
 
 @pytest.mark.parametrize("argv, needle", [
@@ -76,6 +84,7 @@ def test_a_trial_that_raises_is_a_failed_trial_through_dask():
     (["--workers", "-1"], "argument --workers: expected a whole number >= 0"),
     (["--shapes", "nope"], "--shapes: unknown library shape(s) nope"),
     (["--scenario_text", "{gripper: 3dof}"], "3dof"),
+    (["--scheduler", "tcp://127.0.0.1:1", "--grippers", "2dof"], "--scheduler tcp://127.0.0.1:1: cannot connect"),
 ])
 def test_bad_arguments_are_one_line_before_any_trial(argv, needle, capsys):
     code, out, err = _run(["sim", *argv], capsys)

@@ -218,3 +218,17 @@ def test_fault_names_from_the_command_line():
     with_camera = {type(random_fault(s, n_blocks=7, cameras=["cam_wrist"])) for s in range(60)}
     assert with_camera == set(KINDS.values())
     assert set(KINDS) == set(PLANT_FAULTS) | set(CAMERA_FAULTS)
+
+
+def test_sim_command_line_faults_go_into_the_scenario(capsys):
+    from soma_drake.sim import build_parser, load, main
+
+    args = build_parser().parse_args(["--faults", "nudge,slip", "--seed", "2"])
+    assert [type(f) for f in load(args).faults] == [Nudge, Slip]
+    args = build_parser().parse_args(["--faults", "random", "--seed", "2"])
+    (fault,) = load(args).faults  # the default scenario has a wrist depth camera: any kind
+    assert fault == random_fault(2, n_blocks=7, cameras=["cam_wrist"])
+    assert load(build_parser().parse_args(["--faults", "none"])).faults == []
+    assert main(["--faults", "nudge,wobble", "--no-replay"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--faults: unknown fault(s) 'wobble'" in err

@@ -35,6 +35,8 @@ HELP = "simulate campaigns of whole assemblies through Dask: success, assembly a
 
 #: Worker processes of the default LocalCluster: the machine's cores, at most 2.
 DEFAULT_WORKERS = max(1, min(2, os.cpu_count() or 1))
+#: Seconds to wait for the connection to a --scheduler.
+SCHEDULER_TIMEOUT = 10
 
 
 def add_arguments(p) -> None:
@@ -158,56 +160,58 @@ def run_campaign(specs: list[TrialSpec], *, workers: int = DEFAULT_WORKERS, sche
     """Runs every trial through Dask (a LocalCluster of `workers` single-threaded processes, or
     the scheduler at `scheduler`; workers=0: in this process) with a progress bar over the
     trials; returns the rows in the order of `specs` and a description of the run."""
-    from tqdm import tqdm
-
-    bar = tqdm(total=len(specs), desc="trials", unit="trial", file=sys.stderr, disable=not progress,
-               mininterval=0.5, dynamic_ncols=True)
-    rows: dict[str, dict] = {}
     wall0 = time.perf_counter()
-
-    def done(spec: TrialSpec, row: dict) -> None:
-        rows[spec.key] = row
-        bar.set_postfix_str(f"{spec.key} {'ok' if row['success'] else 'FAILED'}", refresh=False)
-        bar.update(1)
-
     if scheduler is None and workers == 0:
-        where = "in process"
-        for spec in specs:
-            try:
-                done(spec, run_trial(spec))
-            except Exception as e:  # noqa: BLE001 - a trial's bug fails the trial, not the campaign
-                done(spec, _failed(spec, e))
-    else:
-        from dask.distributed import Client, LocalCluster, as_completed
+        rows = _gather("in process", specs, ((s, lambda s=s: run_trial(s)) for s in specs), progress)
+        return rows, _describe("in process", rows, wall0)
+    from dask.distributed import Client, LocalCluster, as_completed
 
-        cluster = None
+    cluster = None
+    try:
         if scheduler is None:
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                    dashboard_address=None, silence_logs=logging.ERROR)
+            client = Client(cluster)
             where = f"LocalCluster, {workers} worker process{'es' if workers > 1 else ''}"
         else:
-            where = f"scheduler {scheduler}"
-        try:
-            with Client(cluster if cluster is not None else scheduler) as client:
-                if cluster is None:
-                    where += f", {len(client.scheduler_info()['workers'])} workers"
-                futures = client.map(run_trial, specs, key=[f"trial-{s.key}" for s in specs], pure=False)
-                spec_of = {f.key: s for f, s in zip(futures, specs)}
-                for future in as_completed(futures):
-                    spec = spec_of[future.key]
-                    try:
-                        done(spec, future.result())
-                    except Exception as e:  # noqa: BLE001 - a killed worker or a bug fails this trial only
-                        done(spec, _failed(spec, e))
-        except OSError as e:
-            raise ConfigError(f"--scheduler {scheduler}: cannot connect ({' '.join(str(e).split())})") from None
-        finally:
-            if cluster is not None:
-                cluster.close()
-    bar.close()
-    run = {"where": where, "trials": len(specs), "succeeded": sum(r["success"] for r in rows.values()),
-           "wall_time_s": time.perf_counter() - wall0}
-    return [rows[s.key] for s in specs], run
+            try:
+                client = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
+            except (OSError, TimeoutError, ValueError) as e:
+                raise ConfigError(f"--scheduler {scheduler}: cannot connect ({' '.join(str(e).split())})") from None
+            where = f"scheduler {scheduler}, {len(client.scheduler_info()['workers'])} workers"
+        with client:
+            futures = client.map(run_trial, specs, key=[f"trial-{s.key}" for s in specs], pure=False)
+            spec_of = {f.key: s for f, s in zip(futures, specs)}
+            rows = _gather(where, specs, ((spec_of[f.key], f.result) for f in as_completed(futures)), progress)
+    finally:
+        if cluster is not None:
+            cluster.close()
+    return rows, _describe(where, rows, wall0)
+
+
+def _gather(where: str, specs: list[TrialSpec], results, progress: bool) -> list[dict]:
+    """The rows of `results` ((spec, get_row) as the trials finish), in the order of `specs`,
+    with a progress bar over the trials. A trial whose get_row raises (a bug, a killed
+    worker; SomaErrors are rows already) is a failed row, and the campaign goes on."""
+    from tqdm import tqdm
+
+    rows: dict[str, dict] = {}
+    with tqdm(total=len(specs), desc="trials", unit="trial", file=sys.stderr, disable=not progress,
+              mininterval=0.5, dynamic_ncols=True) as bar:
+        for spec, get_row in results:
+            try:
+                row = get_row()
+            except Exception as e:  # noqa: BLE001 - fails this trial only
+                row = _failed(spec, e)
+            rows[spec.key] = row
+            bar.set_postfix_str(f"{spec.key} {'ok' if row['success'] else 'FAILED'}", refresh=False)
+            bar.update(1)
+    return [rows[s.key] for s in specs]
+
+
+def _describe(where: str, rows: list[dict], wall0: float) -> dict:
+    return {"where": where, "trials": len(rows), "succeeded": sum(r["success"] for r in rows),
+            "wall_time_s": time.perf_counter() - wall0}
 
 
 def _print_table(trials: list[dict]) -> None:

@@ -79,6 +79,7 @@ def test_knock_over_tips_the_block_onto_a_side():
     np.testing.assert_allclose(after["block_L"][0], before["block_L"][0], atol=1.5e-3)
     (record,) = injected_faults(station, root)
     assert record["kind"] == "knock_over" and record["block"] == "block_V"
+    assert record["block_turned_deg"] > 60 and abs(record["block_moved_mm"][2]) < 15  # recorded once landed
 
 
 def test_knock_over_without_a_block_picks_a_loose_one_by_seed():

@@ -232,6 +232,8 @@ NUDGE_LIFT = 0.003
 #: How far (m) each finger backs off from where it holds the block at a slip: more than the
 #: rubber pads' compression under the full grip force.
 PAD_RELIEF = 0.001
+#: Time (s) a knocked-over block is given to fall and settle before its record is made.
+KNOCK_SETTLE = 0.5
 #: Fraction of the push duration spent holding the block at its new pose before letting go.
 NUDGE_HOLD = 0.25
 
@@ -483,7 +485,9 @@ def make_fault_injector(plant, faults: list, *, blocks: list, pieces: list, unit
                 axis = np.array([math.cos(f.axis_yaw), math.sin(f.axis_yaw), 0.0])
                 X1[:3, :3] = _rot(axis, math.pi / 2) @ X0[:3, :3]
                 lift, what = self._extent[k] + 0.005, f"tipped {self._names[k]} by 90 deg onto a side"
-            s.active[i] = _Active(i, t, t + f.duration, body=k, X0=X0, X1=X1, lift=lift)
+            # A knock-over's record waits for the block to land (KNOCK_SETTLE after the servo lets go).
+            t1 = t + f.duration + (KNOCK_SETTLE if isinstance(f, KnockOver) else 0.0)
+            s.active[i] = _Active(i, t, t1, body=k, X0=X0, X1=X1, lift=lift)
             record["block"] = self._names[k]
             self._fire(s, i, record, t, what)
 
@@ -527,9 +531,10 @@ def make_fault_injector(plant, faults: list, *, blocks: list, pieces: list, unit
         def _calc_forces(self, context, output):
             s = context.get_abstract_state(self._state).get_value()
             forces = []
-            pushes = [a for i, a in s.active.items() if isinstance(self.faults[i], (Nudge, KnockOver))]
+            t = context.get_time()
+            pushes = [a for i, a in s.active.items() if isinstance(self.faults[i], (Nudge, KnockOver))
+                      and t < a.t0 + self.faults[i].duration]
             if pushes:
-                t = context.get_time()
                 X_all = self.get_input_port(0).Eval(context)
                 V_all = self.get_input_port(1).Eval(context)
                 for a in pushes:
@@ -541,7 +546,7 @@ def make_fault_injector(plant, faults: list, *, blocks: list, pieces: list, unit
             a nudge lifts it a few mm, moves and turns it and holds it at its new pose; a
             knock-over lifts it clear, turns it by 90 deg, and the servo lets go at the end."""
             k = a.body
-            s = (t - a.t0) / (a.t1 - a.t0)
+            s = (t - a.t0) / self.faults[a.index].duration
             if nudge:
                 u = _smooth(s / (1.0 - NUDGE_HOLD))
                 dR = a.X1[:3, :3] @ a.X0[:3, :3].T

@@ -207,6 +207,13 @@ def test_bad_fault_entries_are_one_line_config_errors(text, needle):
     assert needle in str(e.value) and "\n" not in str(e.value)
 
 
+def test_faults_on_a_hardware_scenario_are_refused():
+    from soma_drake.station.scenario import DIAGRAMS_DIR
+
+    with pytest.raises(ConfigError, match="^scenario faults: faults are injected into the simulated station only"):
+        load_scenario(DIAGRAMS_DIR / "hardware.yaml", "default", "{faults: [!Slip {}]}")
+
+
 def test_fault_names_from_the_command_line():
     assert faults_from_names("none", seed=0, n_blocks=7) == []
     assert [type(f) for f in faults_from_names("nudge,slip,knock_over", seed=0, n_blocks=7)] == [Nudge, Slip, KnockOver]

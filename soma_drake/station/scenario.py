@@ -339,7 +339,13 @@ class Scenario:
                     raise ConfigError(f"scenario cameras.{name}.{field}: must be identity (the station "
                                       f"reports the camera pose as {name}.X_WC = X_WB); pose the camera with X_PB")
         self.layout()
-        check_faults(self.faults, cameras=self.cameras, pieces=[p.name for p, *_ in self.block_layout()])
+        if self.faults:
+            from soma_drake.station.hardware import is_hardware_scenario
+
+            if is_hardware_scenario(self):
+                raise ConfigError("scenario faults: faults are injected into the simulated station only; "
+                                  "this scenario drives hardware")
+            check_faults(self.faults, cameras=self.cameras, pieces=[p.name for p, *_ in self.block_layout()])
         return self
 
 

@@ -33,8 +33,19 @@ import math
 import typing
 
 import numpy as np
+from pydrake.common.eigen_geometry import AngleAxis
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.math import SpatialForce
+from pydrake.multibody.plant import ExternallyAppliedSpatialForce
+from pydrake.systems.framework import LeafSystem
+from pydrake.systems.sensors import ImageDepth32F
 
 from soma_drake.errors import ConfigError
+from soma_drake.models.blocks import block_body
+from soma_drake.models.grippers import FINGER_GAINS, X_FG, finger_joint_names, tilt_joint_names
+from soma_drake.perception.camera import CameraIntrinsics
+from soma_drake.perception.sensor_noise import DepthNoiseConfig, apply_depth_noise
 
 log = logging.getLogger(__name__)
 
@@ -277,349 +288,330 @@ def _Rz(a: float) -> np.ndarray:
 
 
 def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
-    from pydrake.common.eigen_geometry import AngleAxis
-
     return AngleAxis(angle, axis / np.linalg.norm(axis)).rotation()
 
 
 def _rotvec(R: np.ndarray) -> np.ndarray:
-    from pydrake.math import RotationMatrix
-
     aa = RotationMatrix(R).ToAngleAxis()
     return aa.axis() * aa.angle()
 
 
-def make_fault_injector(plant, faults: list, *, blocks: list, pieces: list, unit: float, gripper=None,
-                        gripper_config=None, actuator_roles=(), cameras: typing.Optional[dict] = None,
-                        seed: int = 0):
-    """The FaultInjector for `faults` in a finalized `plant`: `blocks` the block model
-    instances (their `pieces`), `gripper` its model instance and config, `actuator_roles` the
-    gripper actuators' roles ("finger"/"tilt", in actuator order), `cameras` the depth
-    cameras' CameraConfigs by name (only those some fault names)."""
-    from pydrake.common.value import AbstractValue
-    from pydrake.math import RigidTransform
-    from pydrake.multibody.math import SpatialForce
-    from pydrake.multibody.plant import ExternallyAppliedSpatialForce
-    from pydrake.systems.framework import LeafSystem
-    from pydrake.systems.sensors import ImageDepth32F
+class FaultInjector(LeafSystem):
+    """Fires the scenario's faults at their triggers (see the module docstring). Inputs:
+    body_poses, body_spatial_velocities, gripper.state, gripper.desired_state_in,
+    {camera}.depth_image_in; outputs: applied_spatial_force, gripper.desired_state,
+    {camera}.depth_image."""
 
-    from soma_drake.models.blocks import block_body
-    from soma_drake.models.grippers import FINGER_GAINS, X_FG, finger_joint_names
-    from soma_drake.perception.camera import CameraIntrinsics
-    from soma_drake.perception.sensor_noise import DepthNoiseConfig, apply_depth_noise
-
-    class FaultInjector(LeafSystem):
-        """Fires the scenario's faults at their triggers (see the module docstring). Inputs:
-        body_poses, body_spatial_velocities, gripper.state, gripper.desired_state_in,
-        {camera}.depth_image_in; outputs: applied_spatial_force, gripper.desired_state,
-        {camera}.depth_image."""
-
-        def __init__(self):
-            super().__init__()
-            self.faults = list(faults)
-            self._seed = seed
-            self._unit = unit
-            self._bodies = [block_body(plant, b) for b in blocks]
-            self._body_index = [int(b.index()) for b in self._bodies]
-            self._names = [plant.GetModelInstanceName(b) for b in blocks]
-            self._pieces = list(pieces)
-            p_B = [(np.asarray(p.cells_array, float) + 0.5) * unit for p in self._pieces]
-            self._cells_B = p_B
-            self._extent = [float(np.ptp(c, axis=0).max() + unit) for c in p_B]
-            self._mass, self._com, self._I = [], [], []
-            for b in self._bodies:
-                M = b.default_spatial_inertia()
-                com = M.get_com()
-                self._mass.append(M.get_mass())
-                self._com.append(np.array(com))
-                self._I.append(M.Shift(com).CalcRotationalInertia().CopyToFullMatrix3())
-            self._g = np.array(plant.gravity_field().gravity_vector())
-            self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
-            self.DeclareAbstractInputPort("body_spatial_velocities",
-                                          plant.get_body_spatial_velocities_output_port().Allocate())
-            self._gripper = gripper
-            self._has_gripper = gripper is not None
-            if self._has_gripper:
-                self._palm = int(plant.GetBodyByName("body", gripper).index())
-                self._X_FG = X_FG(gripper_config).GetAsMatrix4()
-                self._max_opening = gripper_config.max_opening
-                self._max_force = gripper_config.max_force
-                names = finger_joint_names(gripper_config)
-                q0 = min(plant.get_joint(j).position_start() for j in plant.GetJointIndices(gripper)
-                         if plant.get_joint(j).num_positions() > 0)
-                self._finger_q = [plant.GetJointByName(n, gripper).position_start() - q0 for n in names]
-                self._roles = list(actuator_roles)
-                nx = plant.num_multibody_states(gripper)
-                self.DeclareVectorInputPort("gripper.state", nx)
-                self.DeclareVectorInputPort("gripper.desired_state_in", 2 * len(self._roles))
-                self.DeclareVectorOutputPort(
-                    "gripper.desired_state", 2 * len(self._roles), self._calc_gripper,
-                    prerequisites_of_calc={self.time_ticket(), self.xa_ticket(),
-                                           self.input_port_ticket(self.GetInputPort("gripper.desired_state_in")
-                                                                  .get_index())})
-            self._cameras = {}
-            for name, camera in (cameras or {}).items():
-                _, depth_camera = camera.MakeCameras()
-                intrinsics = CameraIntrinsics.from_camera_info(depth_camera.core().intrinsics(), renderer="vtk")
-                port = self.DeclareAbstractInputPort(f"{name}.depth_image_in",
-                                                     AbstractValue.Make(ImageDepth32F(camera.width, camera.height)))
-                self._cameras[name] = (intrinsics, port, camera.fps)
-                self.DeclareAbstractOutputPort(
-                    f"{name}.depth_image", lambda c=camera: AbstractValue.Make(ImageDepth32F(c.width, c.height)),
-                    lambda context, output, n=name: self._calc_depth(context, output, n),
-                    prerequisites_of_calc={self.time_ticket(), self.xa_ticket(),
-                                           self.input_port_ticket(port.get_index())})
-            self._state = self.DeclareAbstractState(AbstractValue.Make(
-                _State(status=["waiting"] * len(self.faults))))
-            self.DeclareAbstractOutputPort(
-                "applied_spatial_force", lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]),
-                self._calc_forces,
+    def __init__(self, plant, faults: list, *, blocks: list, pieces: list, unit: float, gripper=None,
+                 gripper_config=None, actuator_roles=(), cameras: typing.Optional[dict] = None, seed: int = 0):
+        """For `faults` in a finalized `plant`: `blocks` the block model instances (their
+        `pieces`), `gripper` its model instance and config, `actuator_roles` the gripper
+        actuators' roles ("finger"/"tilt", in actuator order), `cameras` the depth cameras'
+        CameraConfigs by name (those some fault names)."""
+        super().__init__()
+        self.faults = list(faults)
+        self._seed = seed
+        self._unit = unit
+        self._bodies = [block_body(plant, b) for b in blocks]
+        self._body_index = [int(b.index()) for b in self._bodies]
+        self._names = [plant.GetModelInstanceName(b) for b in blocks]
+        self._pieces = list(pieces)
+        p_B = [(np.asarray(p.cells_array, float) + 0.5) * unit for p in self._pieces]
+        self._cells_B = p_B
+        self._extent = [float(np.ptp(c, axis=0).max() + unit) for c in p_B]
+        self._mass, self._com, self._I = [], [], []
+        for b in self._bodies:
+            M = b.default_spatial_inertia()
+            com = M.get_com()
+            self._mass.append(M.get_mass())
+            self._com.append(np.array(com))
+            self._I.append(M.Shift(com).CalcRotationalInertia().CopyToFullMatrix3())
+        self._g = np.array(plant.gravity_field().gravity_vector())
+        self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
+        self.DeclareAbstractInputPort("body_spatial_velocities",
+                                      plant.get_body_spatial_velocities_output_port().Allocate())
+        self._gripper = gripper
+        self._has_gripper = gripper is not None
+        if self._has_gripper:
+            self._palm = int(plant.GetBodyByName("body", gripper).index())
+            self._X_FG = X_FG(gripper_config).GetAsMatrix4()
+            self._max_opening = gripper_config.max_opening
+            self._max_force = gripper_config.max_force
+            names = finger_joint_names(gripper_config)
+            q0 = min(plant.get_joint(j).position_start() for j in plant.GetJointIndices(gripper)
+                     if plant.get_joint(j).num_positions() > 0)
+            self._finger_q = [plant.GetJointByName(n, gripper).position_start() - q0 for n in names]
+            self._roles = list(actuator_roles)
+            nx = plant.num_multibody_states(gripper)
+            self.DeclareVectorInputPort("gripper.state", nx)
+            self.DeclareVectorInputPort("gripper.desired_state_in", 2 * len(self._roles))
+            self.DeclareVectorOutputPort(
+                "gripper.desired_state", 2 * len(self._roles), self._calc_gripper,
                 prerequisites_of_calc={self.time_ticket(), self.xa_ticket(),
-                                       self.input_port_ticket(self.GetInputPort("body_poses").get_index()),
-                                       self.input_port_ticket(
-                                           self.GetInputPort("body_spatial_velocities").get_index())})
-            self.DeclarePeriodicUnrestrictedUpdateEvent(CHECK_PERIOD, 0.0, self._update)
-            self._noise = DepthNoiseConfig()
+                                       self.input_port_ticket(self.GetInputPort("gripper.desired_state_in")
+                                                              .get_index())})
+        self._cameras = {}
+        for name, camera in (cameras or {}).items():
+            _, depth_camera = camera.MakeCameras()
+            intrinsics = CameraIntrinsics.from_camera_info(depth_camera.core().intrinsics(), renderer="vtk")
+            port = self.DeclareAbstractInputPort(f"{name}.depth_image_in",
+                                                 AbstractValue.Make(ImageDepth32F(camera.width, camera.height)))
+            self._cameras[name] = (intrinsics, port, camera.fps)
+            self.DeclareAbstractOutputPort(
+                f"{name}.depth_image", lambda c=camera: AbstractValue.Make(ImageDepth32F(c.width, c.height)),
+                lambda context, output, n=name: self._calc_depth(context, output, n),
+                prerequisites_of_calc={self.time_ticket(), self.xa_ticket(),
+                                       self.input_port_ticket(port.get_index())})
+        self._state = self.DeclareAbstractState(AbstractValue.Make(
+            _State(status=["waiting"] * len(self.faults))))
+        self.DeclareAbstractOutputPort(
+            "applied_spatial_force", lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]),
+            self._calc_forces,
+            prerequisites_of_calc={self.time_ticket(), self.xa_ticket(),
+                                   self.input_port_ticket(self.GetInputPort("body_poses").get_index()),
+                                   self.input_port_ticket(
+                                       self.GetInputPort("body_spatial_velocities").get_index())})
+        self.DeclarePeriodicUnrestrictedUpdateEvent(CHECK_PERIOD, 0.0, self._update)
+        self._noise = DepthNoiseConfig()
 
-        # ---- reading the plant ----------------------------------------------------
-        def _poses(self, context) -> list:
-            X = self.get_input_port(0).Eval(context)
-            return [X[i].GetAsMatrix4() for i in self._body_index]
+    # ---- reading the plant ----------------------------------------------------
+    def _poses(self, context) -> list:
+        X = self.get_input_port(0).Eval(context)
+        return [X[i].GetAsMatrix4() for i in self._body_index]
 
-        def _X_WG(self, context) -> np.ndarray:
-            return self.get_input_port(0).Eval(context)[self._palm].GetAsMatrix4() @ self._X_FG
+    def _X_WG(self, context) -> np.ndarray:
+        return self.get_input_port(0).Eval(context)[self._palm].GetAsMatrix4() @ self._X_FG
 
-        def _p_WG(self, context) -> typing.Optional[np.ndarray]:
-            return self._X_WG(context)[:3, 3] if self._has_gripper else None
+    def _p_WG(self, context) -> typing.Optional[np.ndarray]:
+        return self._X_WG(context)[:3, 3] if self._has_gripper else None
 
-        def _opening(self, context) -> float:
-            x = self.GetInputPort("gripper.state").Eval(context)
-            return float(sum(x[i] for i in self._finger_q))
+    def _opening(self, context) -> float:
+        x = self.GetInputPort("gripper.state").Eval(context)
+        return float(sum(x[i] for i in self._finger_q))
 
-        def _held_block(self, context, poses) -> int:
-            """The block between the closed pads (a cube centre at the grasp point), or -1."""
-            if not self._has_gripper or self._opening(context) > self._max_opening - 1e-3:
-                return -1
-            p = self._p_WG(context)
-            for k, X in enumerate(poses):
-                centres = self._cells_B[k] @ X[:3, :3].T + X[:3, 3]
-                if np.min(np.linalg.norm(centres - p, axis=1)) < 0.6 * self._unit:
-                    return k
+    def _held_block(self, context, poses) -> int:
+        """The block between the closed pads (a cube centre at the grasp point), or -1."""
+        if not self._has_gripper or self._opening(context) > self._max_opening - 1e-3:
             return -1
+        p = self._p_WG(context)
+        for k, X in enumerate(poses):
+            centres = self._cells_B[k] @ X[:3, :3].T + X[:3, 3]
+            if np.min(np.linalg.norm(centres - p, axis=1)) < 0.6 * self._unit:
+                return k
+        return -1
 
-        # ---- triggers -------------------------------------------------------------
-        def _update(self, context, state):
-            s = copy.copy(context.get_abstract_state(self._state).get_value())
-            s.status, s.active, s.records = list(s.status), dict(s.active), [dict(r) for r in s.records]
-            s.releases, s.grasped = list(s.releases), set(s.grasped)
-            t = context.get_time()
-            poses = self._poses(context)
-            held = self._held_block(context, poses)
-            if held != s.held:
-                if s.held >= 0:
-                    s.releases.append((t, s.held))
-                if held >= 0:
-                    s.grasps += 1
-                    s.pick_z = float(poses[held][2, 3])
-                    s.grasped.add(held)
-                s.held = held
-            for i, f in enumerate(self.faults):
-                if s.status[i] == "active" and t >= s.active[i].t1:
-                    self._finish(context, s, i, poses, t)
-                elif s.status[i] == "waiting":
-                    self._maybe_fire(context, s, i, f, poses, t)
-            state.get_mutable_abstract_state(self._state).set_value(s)
+    # ---- triggers -------------------------------------------------------------
+    def _update(self, context, state):
+        s = copy.copy(context.get_abstract_state(self._state).get_value())
+        s.status, s.active, s.records = list(s.status), dict(s.active), [dict(r) for r in s.records]
+        s.releases, s.grasped = list(s.releases), set(s.grasped)
+        t = context.get_time()
+        poses = self._poses(context)
+        held = self._held_block(context, poses)
+        if held != s.held:
+            if s.held >= 0:
+                s.releases.append((t, s.held))
+            if held >= 0:
+                s.grasps += 1
+                s.pick_z = float(poses[held][2, 3])
+                s.grasped.add(held)
+            s.held = held
+        for i, f in enumerate(self.faults):
+            if s.status[i] == "active" and t >= s.active[i].t1:
+                self._finish(context, s, i, poses, t)
+            elif s.status[i] == "waiting":
+                self._maybe_fire(context, s, i, f, poses, t)
+        state.get_mutable_abstract_state(self._state).set_value(s)
 
-        def _release_time(self, s: _State, n: int) -> typing.Optional[float]:
-            if n == 0:
-                return 0.0
-            return s.releases[n - 1][0] if len(s.releases) >= n else None
+    def _release_time(self, s: _State, n: int) -> typing.Optional[float]:
+        if n == 0:
+            return 0.0
+        return s.releases[n - 1][0] if len(s.releases) >= n else None
 
-        def _maybe_fire(self, context, s: _State, i: int, f, poses, t: float) -> None:
-            record = {"name": fault_name(f), "kind": fault_kind(f)}
-            if isinstance(f, Slip):
-                if s.grasps == f.grasp and s.held >= 0 and poses[s.held][2, 3] > s.pick_z + f.lift:
-                    x = self.GetInputPort("gripper.state").Eval(context)
-                    X_GB = np.linalg.inv(self._X_WG(context)) @ poses[s.held]
-                    s.active[i] = _Active(i, t, t + f.duration, body=s.held, X0=X_GB,
-                                          q_hold=np.array([x[j] for j in self._finger_q]))
-                    record["block"] = self._names[s.held]
-                    self._fire(s, i, record, t, f"grip let down to {f.friction_scale:g} of its friction "
-                               f"for {f.duration:g} s, {self._names[s.held]} held "
-                               f"{1e3 * (poses[s.held][2, 3] - s.pick_z):.0f} mm above its pick height")
-                return
-            t_release = self._release_time(s, f.after_release)
-            if t_release is None or t < t_release + f.delay:
-                return
-            if hasattr(f, "camera"):
-                duration = f.frames / self._cameras[f.camera][2] if isinstance(f, DroppedDepth) else \
-                    f.lag if isinstance(f, LateFrame) else f.duration
-                active = _Active(i, t, t + duration)
-                if isinstance(f, LateFrame):
-                    active.frame = np.array(self._cameras[f.camera][1].Eval(context).data, copy=True)
-                s.active[i] = active
-                record["camera"] = f.camera
-                what = {NoiseBurst: f"depth noise x{getattr(f, 'scale', 0):g}", DroppedDepth: "depth missing",
-                        LateFrame: "depth frame held back"}[type(f)]
-                self._fire(s, i, record, t, f"{what} on {f.camera} for {duration:.3f} s")
-                return
-            k = self._target_block(s, i, f)
-            if k is None:
-                s.status[i] = "skipped"
-                s.records.append(dict(record, time=t, what="skipped: no block to act on"))
-                return
-            p_WG = self._p_WG(context)
-            if k == s.held or (p_WG is not None and np.linalg.norm(poses[k][:3, 3] - p_WG) < f.arm_clearance):
-                return  # wait for the arm to move away
-            X0 = poses[k].copy()
-            X1 = X0.copy()
-            if isinstance(f, Nudge):
-                X1[:3, :3] = _Rz(f.dyaw) @ X0[:3, :3]
-                X1[:3, 3] += [f.dx, f.dy, 0.0]
-                # The body origin is not the centre of mass: turn about the centre of mass.
-                c0 = X0[:3, :3] @ self._com[k]
-                X1[:3, 3] += c0 - X1[:3, :3] @ self._com[k]
-                lift, what = NUDGE_LIFT, (f"pushed {self._names[k]} by ({1e3 * f.dx:.1f}, {1e3 * f.dy:.1f}) mm, "
-                                          f"{math.degrees(f.dyaw):.1f} deg")
-            else:
-                axis = np.array([math.cos(f.axis_yaw), math.sin(f.axis_yaw), 0.0])
-                X1[:3, :3] = _rot(axis, math.pi / 2) @ X0[:3, :3]
-                lift, what = self._extent[k] + 0.005, f"tipped {self._names[k]} by 90 deg onto a side"
-            # A knock-over's record waits for the block to land (KNOCK_SETTLE after the servo lets go).
-            t1 = t + f.duration + (KNOCK_SETTLE if isinstance(f, KnockOver) else 0.0)
-            s.active[i] = _Active(i, t, t1, body=k, X0=X0, X1=X1, lift=lift)
-            record["block"] = self._names[k]
-            self._fire(s, i, record, t, what)
-
-        def _target_block(self, s: _State, i: int, f) -> typing.Optional[int]:
-            if f.block:
-                return self._pieces_index(f.block)
-            if isinstance(f, Nudge):
-                return s.releases[f.after_release - 1][1]
-            loose = [k for k in range(len(self._bodies)) if k not in s.grasped and k != s.held]
-            if not loose:
-                return None
-            rng = np.random.default_rng([self._seed, i, 0xfa])
-            return loose[int(rng.integers(len(loose)))]
-
-        def _pieces_index(self, piece: str) -> int:
-            return next(k for k, p in enumerate(self._pieces) if p.name == piece)
-
-        def _fire(self, s: _State, i: int, record: dict, t: float, what: str) -> None:
-            s.status[i] = "active"
-            record.update(time=round(t, 4), what=what)
-            s.active[i].record = len(s.records)
-            s.records.append(record)
-            log.info("fault %s at %.3f s: %s", record["name"], t, what)
-
-        def _finish(self, context, s: _State, i: int, poses, t: float) -> None:
-            s.status[i] = "done"
-            a = s.active.pop(i)
-            record = s.records[a.record]
-            record["end_time"] = round(t, 4)
-            if isinstance(self.faults[i], Slip):  # the slide in the grasp frame G (z_G up to the wrist)
-                X_GB = np.linalg.inv(self._X_WG(context)) @ poses[a.body]
-                record["slid_in_grasp_mm"] = [round(1e3 * v, 2) for v in X_GB[:3, 3] - a.X0[:3, 3]]
-            elif a.body >= 0 and a.X0 is not None:
-                X, c = poses[a.body], self._com[a.body]
-                d = (X[:3, :3] @ c + X[:3, 3]) - (a.X0[:3, :3] @ c + a.X0[:3, 3])  # of the centre of mass
-                R = X[:3, :3] @ a.X0[:3, :3].T
-                record["block_moved_mm"] = [round(1e3 * v, 2) for v in d]
-                record["block_turned_deg"] = round(math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(R) - 1) / 2)))), 2)
-
-        # ---- outputs --------------------------------------------------------------
-        def _calc_forces(self, context, output):
-            s = context.get_abstract_state(self._state).get_value()
-            forces = []
-            t = context.get_time()
-            pushes = [a for i, a in s.active.items() if isinstance(self.faults[i], (Nudge, KnockOver))
-                      and t < a.t0 + self.faults[i].duration]
-            if pushes:
-                X_all = self.get_input_port(0).Eval(context)
-                V_all = self.get_input_port(1).Eval(context)
-                for a in pushes:
-                    forces.append(self._servo(a, t, X_all, V_all, isinstance(self.faults[a.index], Nudge)))
-            output.set_value(forces)
-
-        def _servo(self, a: _Active, t: float, X_all, V_all, nudge: bool):
-            """The wrench at the block's centre of mass that makes it follow its fault path:
-            a nudge lifts it a few mm, moves and turns it and holds it at its new pose; a
-            knock-over lifts it clear, turns it by 90 deg, and the servo lets go at the end."""
-            k = a.body
-            s = (t - a.t0) / self.faults[a.index].duration
-            if nudge:
-                u = _smooth(s / (1.0 - NUDGE_HOLD))
-                dR = a.X1[:3, :3] @ a.X0[:3, :3].T
-                R_ref = _rot_partial(dR, u) @ a.X0[:3, :3]
-                p_com0 = a.X0[:3, :3] @ self._com[k] + a.X0[:3, 3]
-                p_com1 = a.X1[:3, :3] @ self._com[k] + a.X1[:3, 3]
-                p_ref = p_com0 + u * (p_com1 - p_com0) + [0.0, 0.0, a.lift * math.sin(math.pi * u)]
-            else:
-                up, turn = _smooth(2.0 * s), _smooth(2.0 * s - 1.0)
-                dR = a.X1[:3, :3] @ a.X0[:3, :3].T
-                R_ref = _rot_partial(dR, turn) @ a.X0[:3, :3]
-                p_ref = a.X0[:3, :3] @ self._com[k] + a.X0[:3, 3] + [0.0, 0.0, a.lift * up]
-            X = X_all[self._body_index[k]]
-            V = V_all[self._body_index[k]]
-            R = X.rotation().matrix()
-            p_com = R @ self._com[k] + X.translation()
-            w = np.array(V.rotational())
-            v_com = np.array(V.translational()) + np.cross(w, R @ self._com[k])
-            m, I_W = self._mass[k], R @ self._I[k] @ R.T
-            om = SERVO_OMEGA
-            f = m * (om * om * (p_ref - p_com) - 2 * om * v_com) - m * self._g
-            tau = I_W @ (om * om * _rotvec(R_ref @ R.T) - 2 * om * w)
-            force = ExternallyAppliedSpatialForce()
-            force.body_index = self._bodies[k].index()
-            force.p_BoBq_B = self._com[k]
-            force.F_Bq_W = SpatialForce(tau, f)
-            return force
-
-        def _calc_gripper(self, context, output):
-            desired = np.array(self.GetInputPort("gripper.desired_state_in").Eval(context), dtype=float)
-            s = context.get_abstract_state(self._state).get_value()
-            slips = [a for i, a in s.active.items() if isinstance(self.faults[i], Slip)]
-            if slips:
-                a = slips[0]
-                scale = self.faults[a.index].friction_scale
-                n = len(self._roles)
-                fingers = [j for j, role in enumerate(self._roles) if role == "finger"]
-                # The fingers back off by the pads' compression (PAD_RELIEF > it at full grip), then
-                # squeeze with Kp (q - q_d) = scale x the grip: the normal force N, and mu N with
-                # it, drop to `friction_scale` of the grasp's.
-                for j, q in zip(fingers, a.q_hold):
-                    desired[j] = q + PAD_RELIEF - scale * self._max_force / FINGER_GAINS[0]
-                    desired[n + j] = 0.0
-            output.SetFromVector(desired)
-
-        def _calc_depth(self, context, output, name: str):
-            intrinsics, port, _ = self._cameras[name]
-            s = context.get_abstract_state(self._state).get_value()
-            active = [(i, a) for i, a in s.active.items()
-                      if getattr(self.faults[i], "camera", None) == name]
-            if not active:
-                output.set_value(port.Eval(context))
-                return
-            i, a = active[0]
-            f = self.faults[i]
-            image = output.get_mutable_value()
+    def _maybe_fire(self, context, s: _State, i: int, f, poses, t: float) -> None:
+        record = {"name": fault_name(f), "kind": fault_kind(f)}
+        if isinstance(f, Slip):
+            if s.grasps == f.grasp and s.held >= 0 and poses[s.held][2, 3] > s.pick_z + f.lift:
+                x = self.GetInputPort("gripper.state").Eval(context)
+                X_GB = np.linalg.inv(self._X_WG(context)) @ poses[s.held]
+                s.active[i] = _Active(i, t, t + f.duration, body=s.held, X0=X_GB,
+                                      q_hold=np.array([x[j] for j in self._finger_q]))
+                record["block"] = self._names[s.held]
+                self._fire(s, i, record, t, f"grip let down to {f.friction_scale:g} of its friction "
+                           f"for {f.duration:g} s, {self._names[s.held]} held "
+                           f"{1e3 * (poses[s.held][2, 3] - s.pick_z):.0f} mm above its pick height")
+            return
+        t_release = self._release_time(s, f.after_release)
+        if t_release is None or t < t_release + f.delay:
+            return
+        if hasattr(f, "camera"):
+            duration = f.frames / self._cameras[f.camera][2] if isinstance(f, DroppedDepth) else \
+                f.lag if isinstance(f, LateFrame) else f.duration
+            active = _Active(i, t, t + duration)
             if isinstance(f, LateFrame):
-                image.mutable_data[...] = a.frame
-                return
-            image.mutable_data[...] = port.Eval(context).data
-            d = image.mutable_data[:, :, 0]
-            if isinstance(f, DroppedDepth):
-                d[...] = 0.0
-            else:
-                cfg = dc.replace(self._noise, disparity_noise=self._noise.disparity_noise * f.scale,
-                                 dropout_probability=min(1.0, self._noise.dropout_probability * f.scale),
-                                 edge_dropout_probability=min(1.0, self._noise.edge_dropout_probability * f.scale))
-                rng = np.random.default_rng([self._seed, i, int(round(context.get_time() * 1e6))])
-                finite = np.isfinite(d)
-                noisy = apply_depth_noise(np.where(finite, d, 0.0), intrinsics, cfg, rng)
-                d[...] = np.where(finite, noisy, d)
+                active.frame = np.array(self._cameras[f.camera][1].Eval(context).data, copy=True)
+            s.active[i] = active
+            record["camera"] = f.camera
+            what = {NoiseBurst: f"depth noise x{getattr(f, 'scale', 0):g}", DroppedDepth: "depth missing",
+                    LateFrame: "depth frame held back"}[type(f)]
+            self._fire(s, i, record, t, f"{what} on {f.camera} for {duration:.3f} s")
+            return
+        k = self._target_block(s, i, f)
+        if k is None:
+            s.status[i] = "skipped"
+            s.records.append(dict(record, time=t, what="skipped: no block to act on"))
+            return
+        p_WG = self._p_WG(context)
+        if k == s.held or (p_WG is not None and np.linalg.norm(poses[k][:3, 3] - p_WG) < f.arm_clearance):
+            return  # wait for the arm to move away
+        X0 = poses[k].copy()
+        X1 = X0.copy()
+        if isinstance(f, Nudge):
+            X1[:3, :3] = _Rz(f.dyaw) @ X0[:3, :3]
+            X1[:3, 3] += [f.dx, f.dy, 0.0]
+            # The body origin is not the centre of mass: turn about the centre of mass.
+            c0 = X0[:3, :3] @ self._com[k]
+            X1[:3, 3] += c0 - X1[:3, :3] @ self._com[k]
+            lift, what = NUDGE_LIFT, (f"pushed {self._names[k]} by ({1e3 * f.dx:.1f}, {1e3 * f.dy:.1f}) mm, "
+                                      f"{math.degrees(f.dyaw):.1f} deg")
+        else:
+            axis = np.array([math.cos(f.axis_yaw), math.sin(f.axis_yaw), 0.0])
+            X1[:3, :3] = _rot(axis, math.pi / 2) @ X0[:3, :3]
+            lift, what = self._extent[k] + 0.005, f"tipped {self._names[k]} by 90 deg onto a side"
+        # A knock-over's record waits for the block to land (KNOCK_SETTLE after the servo lets go).
+        t1 = t + f.duration + (KNOCK_SETTLE if isinstance(f, KnockOver) else 0.0)
+        s.active[i] = _Active(i, t, t1, body=k, X0=X0, X1=X1, lift=lift)
+        record["block"] = self._names[k]
+        self._fire(s, i, record, t, what)
 
-    return FaultInjector()
+    def _target_block(self, s: _State, i: int, f) -> typing.Optional[int]:
+        if f.block:
+            return self._pieces_index(f.block)
+        if isinstance(f, Nudge):
+            return s.releases[f.after_release - 1][1]
+        loose = [k for k in range(len(self._bodies)) if k not in s.grasped and k != s.held]
+        if not loose:
+            return None
+        rng = np.random.default_rng([self._seed, i, 0xfa])
+        return loose[int(rng.integers(len(loose)))]
+
+    def _pieces_index(self, piece: str) -> int:
+        return next(k for k, p in enumerate(self._pieces) if p.name == piece)
+
+    def _fire(self, s: _State, i: int, record: dict, t: float, what: str) -> None:
+        s.status[i] = "active"
+        record.update(time=round(t, 4), what=what)
+        s.active[i].record = len(s.records)
+        s.records.append(record)
+        log.info("fault %s at %.3f s: %s", record["name"], t, what)
+
+    def _finish(self, context, s: _State, i: int, poses, t: float) -> None:
+        s.status[i] = "done"
+        a = s.active.pop(i)
+        record = s.records[a.record]
+        record["end_time"] = round(t, 4)
+        if isinstance(self.faults[i], Slip):  # the slide in the grasp frame G (z_G up to the wrist)
+            X_GB = np.linalg.inv(self._X_WG(context)) @ poses[a.body]
+            record["slid_in_grasp_mm"] = [round(1e3 * v, 2) for v in X_GB[:3, 3] - a.X0[:3, 3]]
+        elif a.body >= 0 and a.X0 is not None:
+            X, c = poses[a.body], self._com[a.body]
+            d = (X[:3, :3] @ c + X[:3, 3]) - (a.X0[:3, :3] @ c + a.X0[:3, 3])  # of the centre of mass
+            R = X[:3, :3] @ a.X0[:3, :3].T
+            record["block_moved_mm"] = [round(1e3 * v, 2) for v in d]
+            record["block_turned_deg"] = round(math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(R) - 1) / 2)))), 2)
+
+    # ---- outputs --------------------------------------------------------------
+    def _calc_forces(self, context, output):
+        s = context.get_abstract_state(self._state).get_value()
+        forces = []
+        t = context.get_time()
+        pushes = [a for i, a in s.active.items() if isinstance(self.faults[i], (Nudge, KnockOver))
+                  and t < a.t0 + self.faults[i].duration]
+        if pushes:
+            X_all = self.get_input_port(0).Eval(context)
+            V_all = self.get_input_port(1).Eval(context)
+            for a in pushes:
+                forces.append(self._servo(a, t, X_all, V_all, isinstance(self.faults[a.index], Nudge)))
+        output.set_value(forces)
+
+    def _servo(self, a: _Active, t: float, X_all, V_all, nudge: bool):
+        """The wrench at the block's centre of mass that makes it follow its fault path:
+        a nudge lifts it a few mm, moves and turns it and holds it at its new pose; a
+        knock-over lifts it clear, turns it by 90 deg, and the servo lets go at the end."""
+        k = a.body
+        s = (t - a.t0) / self.faults[a.index].duration
+        if nudge:
+            u = _smooth(s / (1.0 - NUDGE_HOLD))
+            dR = a.X1[:3, :3] @ a.X0[:3, :3].T
+            R_ref = _rot_partial(dR, u) @ a.X0[:3, :3]
+            p_com0 = a.X0[:3, :3] @ self._com[k] + a.X0[:3, 3]
+            p_com1 = a.X1[:3, :3] @ self._com[k] + a.X1[:3, 3]
+            p_ref = p_com0 + u * (p_com1 - p_com0) + [0.0, 0.0, a.lift * math.sin(math.pi * u)]
+        else:
+            up, turn = _smooth(2.0 * s), _smooth(2.0 * s - 1.0)
+            dR = a.X1[:3, :3] @ a.X0[:3, :3].T
+            R_ref = _rot_partial(dR, turn) @ a.X0[:3, :3]
+            p_ref = a.X0[:3, :3] @ self._com[k] + a.X0[:3, 3] + [0.0, 0.0, a.lift * up]
+        X = X_all[self._body_index[k]]
+        V = V_all[self._body_index[k]]
+        R = X.rotation().matrix()
+        p_com = R @ self._com[k] + X.translation()
+        w = np.array(V.rotational())
+        v_com = np.array(V.translational()) + np.cross(w, R @ self._com[k])
+        m, I_W = self._mass[k], R @ self._I[k] @ R.T
+        om = SERVO_OMEGA
+        f = m * (om * om * (p_ref - p_com) - 2 * om * v_com) - m * self._g
+        tau = I_W @ (om * om * _rotvec(R_ref @ R.T) - 2 * om * w)
+        force = ExternallyAppliedSpatialForce()
+        force.body_index = self._bodies[k].index()
+        force.p_BoBq_B = self._com[k]
+        force.F_Bq_W = SpatialForce(tau, f)
+        return force
+
+    def _calc_gripper(self, context, output):
+        desired = np.array(self.GetInputPort("gripper.desired_state_in").Eval(context), dtype=float)
+        s = context.get_abstract_state(self._state).get_value()
+        slips = [a for i, a in s.active.items() if isinstance(self.faults[i], Slip)]
+        if slips:
+            a = slips[0]
+            scale = self.faults[a.index].friction_scale
+            n = len(self._roles)
+            fingers = [j for j, role in enumerate(self._roles) if role == "finger"]
+            # The fingers back off by the pads' compression (PAD_RELIEF > it at full grip), then
+            # squeeze with Kp (q - q_d) = scale x the grip: the normal force N, and mu N with
+            # it, drop to `friction_scale` of the grasp's.
+            for j, q in zip(fingers, a.q_hold):
+                desired[j] = q + PAD_RELIEF - scale * self._max_force / FINGER_GAINS[0]
+                desired[n + j] = 0.0
+        output.SetFromVector(desired)
+
+    def _calc_depth(self, context, output, name: str):
+        intrinsics, port, _ = self._cameras[name]
+        s = context.get_abstract_state(self._state).get_value()
+        active = [(i, a) for i, a in s.active.items()
+                  if getattr(self.faults[i], "camera", None) == name]
+        if not active:
+            output.set_value(port.Eval(context))
+            return
+        i, a = active[0]
+        f = self.faults[i]
+        image = output.get_mutable_value()
+        if isinstance(f, LateFrame):
+            image.mutable_data[...] = a.frame
+            return
+        image.mutable_data[...] = port.Eval(context).data
+        d = image.mutable_data[:, :, 0]
+        if isinstance(f, DroppedDepth):
+            d[...] = 0.0
+        else:
+            cfg = dc.replace(self._noise, disparity_noise=self._noise.disparity_noise * f.scale,
+                             dropout_probability=min(1.0, self._noise.dropout_probability * f.scale),
+                             edge_dropout_probability=min(1.0, self._noise.edge_dropout_probability * f.scale))
+            rng = np.random.default_rng([self._seed, i, int(round(context.get_time() * 1e6))])
+            finite = np.isfinite(d)
+            noisy = apply_depth_noise(np.where(finite, d, 0.0), intrinsics, cfg, rng)
+            d[...] = np.where(finite, noisy, d)
+
 
 
 def _rot_partial(dR: np.ndarray, u: float) -> np.ndarray:
@@ -639,13 +631,11 @@ def add_fault_injector(builder, plant, scenario, instances: dict):
     gripper = instances.get("gripper")
     roles = []
     if gripper is not None:
-        from soma_drake.models.grippers import tilt_joint_names
-
         tilts = tilt_joint_names(scenario.gripper_config())
         roles = ["tilt" if plant.get_joint_actuator(a).joint().name() in tilts else "finger"
                  for a in plant.GetJointActuatorIndices(gripper)]
     names = {f.camera for f in scenario.faults if hasattr(f, "camera")}
-    injector = builder.AddNamedSystem(INJECTOR_NAME, make_fault_injector(
+    injector = builder.AddNamedSystem(INJECTOR_NAME, FaultInjector(
         plant, scenario.faults, blocks=instances["blocks"], pieces=[p for p, *_ in scenario.block_layout()],
         unit=scenario.unit, gripper=gripper, gripper_config=scenario.gripper_config() if gripper else None,
         actuator_roles=roles, cameras={n: scenario.cameras[n] for n in sorted(names)}, seed=scenario.random_seed))
@@ -687,4 +677,4 @@ INJECTOR_NAME = "faults"
 
 __all__ = ["add_fault_injector", "wrap_depth", "CAMERA_FAULTS", "DroppedDepth", "FaultConfig", "INJECTOR_NAME", "KINDS", "KnockOver", "LateFrame",
            "NoiseBurst", "Nudge", "PLANT_FAULTS", "Slip", "check_faults", "fault_kind", "fault_name",
-           "faults_from_names", "injected_faults", "make_fault_injector", "random_fault"]
+           "faults_from_names", "injected_faults", "FaultInjector", "random_fault"]

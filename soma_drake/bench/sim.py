@@ -48,7 +48,8 @@ def add_arguments(p) -> None:
     p.add_argument("--strategy", choices=("first", "best"), default="first")
     p.add_argument("--faults", default="none", metavar="none|random|NAME,...",
                    help="faults per trial: none (default), random (one seeded fault), or kinds "
-                        "(nudge, knock_over, slip, noise_burst, dropped_depth, late_frame)")
+                        "(nudge, knock_over, slip; the camera faults noise_burst, dropped_depth, late_frame need "
+                        "a camera, and the open-loop trials run without)")
     p.add_argument("--scenario_text", default="{}", metavar="YAML",
                    help="overrides of the default scenario for every trial, e.g. '{pieces: my_pieces.json}'")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",

@@ -330,7 +330,6 @@ class FaultInjector(LeafSystem):
         self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
         self.DeclareAbstractInputPort("body_spatial_velocities",
                                       plant.get_body_spatial_velocities_output_port().Allocate())
-        self._gripper = gripper
         self._has_gripper = gripper is not None
         if self._has_gripper:
             self._palm = int(plant.GetBodyByName("body", gripper).index())

@@ -1,0 +1,305 @@
+"""Planning the rest of an assembly from a partial build: recovery without a reset (issue 10 §3).
+
+The closed loop looks at the build after every placement and at the loose blocks before
+every pickup. When something is off it does not start over: the pieces that sit where the
+plan put them (within the 2 mm / 2 deg tolerance) are kept, a misplaced block is taken out
+again where it lies and re-placed with the grasp it was released with (`replace_move`), and
+the pieces still on the table -- wherever they lie now -- are planned into the same solution
+from the partial build (`plan_rest`: a cheapest-first search over the builds that contain the
+kept ones, the planner's own grasp tests against the placed cells and the blocks still on the
+table, a re-grasp via a free table spot where no direct move is free).
+
+`replan_from_partial` puts the two together. NumPy only, like the rest of the core.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from soma_drake.core.grasps import DEFAULT_WEIGHTS, CostWeights, MovePlanner
+from soma_drake.core.grippers import GripperConfig, gripper_config
+from soma_drake.core.layout import DEFAULT_REACH, BlockPose, Layout, ReachArea
+from soma_drake.core.plan import AssemblyPlan, Move
+from soma_drake.core.regrasp import find_spots
+from soma_drake.errors import PlanningError
+
+#: A placed block within this distance (m, at its centre) and angle (rad) of its planned
+#: pose counts as placed (the issue's success criterion).
+POSITION_TOLERANCE = 0.002
+ANGLE_TOLERANCE = math.radians(2.0)
+
+
+@dataclass(frozen=True)
+class PlacementCheck:
+    """How far a block sits from its planned pose (at the block's centre)."""
+
+    piece: str
+    position_error: float  # m
+    angle_error: float  # rad
+    position_tolerance: float = POSITION_TOLERANCE
+    angle_tolerance: float = ANGLE_TOLERANCE
+
+    @property
+    def ok(self) -> bool:
+        return self.position_error <= self.position_tolerance and self.angle_error <= self.angle_tolerance
+
+    def describe(self) -> str:
+        return (f"{self.piece} {1e3 * self.position_error:.1f} mm / {math.degrees(self.angle_error):.1f} deg "
+                f"from its planned pose")
+
+
+def pose_error(X_planned: np.ndarray, X_actual: np.ndarray, p_BC: np.ndarray | None = None) -> tuple[float, float]:
+    """(distance of the block's centre p_BC (its frame's origin by default), rotation angle)
+    between two 4x4 poses of one block."""
+    Xp, Xa = np.asarray(X_planned, dtype=float), np.asarray(X_actual, dtype=float)
+    c = np.zeros(3) if p_BC is None else np.asarray(p_BC, dtype=float)
+    dp = (Xa[:3, :3] @ c + Xa[:3, 3]) - (Xp[:3, :3] @ c + Xp[:3, 3])
+    R = Xp[:3, :3].T @ Xa[:3, :3]
+    angle = math.acos(max(-1.0, min(1.0, (float(np.trace(R)) - 1.0) / 2.0)))
+    return float(np.linalg.norm(dp)), angle
+
+
+def check_placement(piece: str, X_planned: np.ndarray, X_actual: np.ndarray, p_BC: np.ndarray | None = None, *,
+                    position_tolerance: float = POSITION_TOLERANCE,
+                    angle_tolerance: float = ANGLE_TOLERANCE) -> PlacementCheck:
+    """The error of one placed block against its planned pose."""
+    d, a = pose_error(X_planned, X_actual, p_BC)
+    return PlacementCheck(piece, d, a, position_tolerance, angle_tolerance)
+
+
+def planned_placements(plan: AssemblyPlan) -> dict[str, Move]:
+    """Piece -> its (last) "place" move of the plan."""
+    return {m.piece: m for m in plan.moves if m.kind == "place"}
+
+
+def resting_on(cells: Mapping[str, Sequence[Sequence[int]]], piece: str) -> set[str]:
+    """The pieces of `cells` (piece -> its target cells) that rest on `piece`, directly or
+    through others: each has a cell right above a cell of one under it."""
+    occupied = {tuple(int(v) for v in c): p for p, cs in cells.items() for c in cs}
+    above: set[str] = set()
+    frontier = [piece]
+    while frontier:
+        p = frontier.pop()
+        for c in cells[p]:
+            q = occupied.get((int(c[0]), int(c[1]), int(c[2]) + 1))
+            if q is not None and q != p and q != piece and q not in above:
+                above.add(q)
+                frontier.append(q)
+    return above
+
+
+def _yaw(R: np.ndarray) -> float:
+    return math.atan2(R[1, 0], R[0, 0])
+
+
+def _rz(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def replace_move(move: Move, X_TB_now: np.ndarray, *, max_tilt: float = math.radians(10.0)) -> Move:
+    """A move taking a misplaced block out of the build where it lies now (X_TB_now) and
+    putting it back where `move` (its "place" move) put it, with the grasp it was released
+    with: pickup frame = the release frame moved by the block's displacement (its yaw and
+    position; the pickup stays vertical), pickup tilt = release tilt. PlanningError when
+    that grasp cannot be taken vertically (a lateral 1-DOF release turns the wrist) or the
+    block lies tilted by more than `max_tilt` (it is no longer flat on its support)."""
+    if move.kind != "place":
+        raise PlanningError(f"re-place {move.piece}: needs its 'place' move, got a {move.kind!r} move")
+    X_rel = np.asarray(move.release_X_TG, dtype=float)
+    if abs(X_rel[2, 2] - 1.0) > 1e-6:
+        raise PlanningError(f"re-place {move.piece}: it was released laterally with the wrist turned; its grasp "
+                            "cannot be taken again from above")
+    X_now = np.asarray(X_TB_now, dtype=float)
+    X_plan = np.asarray(move.release_X_TB, dtype=float)
+    R_delta = X_now[:3, :3] @ X_plan[:3, :3].T  # in T: planned -> actual
+    tilt = math.acos(max(-1.0, min(1.0, float(R_delta[2, 2]))))
+    if tilt > max_tilt:
+        raise PlanningError(f"re-place {move.piece}: the block lies tilted by {math.degrees(tilt):.1f} deg "
+                            f"(more than {math.degrees(max_tilt):.0f}); it is not flat on its support")
+    dyaw = _yaw(R_delta)
+    R = _rz(dyaw)
+    # The release grasp turned by the yaw error about the block's planned origin, moved with it.
+    X_pick = np.eye(4)
+    X_pick[:3, :3] = R @ X_rel[:3, :3]
+    X_pick[:3, 3] = X_now[:3, 3] + R @ (X_rel[:3, 3] - X_plan[:3, 3])
+    yaw_b = _yaw(X_now[:3, :3])
+    pose = BlockPose(move.piece, int(move.release_label), float(X_now[0, 3]), float(X_now[1, 3]), yaw_b)
+    return Move(move.piece, "place", X_pick, float(move.release_tilt), X_rel, float(move.release_tilt),
+                move.width, move.opening, move.cost, move.X_PB, pose, move.release_label, X_plan, move.cells, None)
+
+
+def plan_rest(plan: AssemblyPlan, placed: Sequence[str], layout: Layout, gripper: GripperConfig | str | None = None,
+              *, weights: CostWeights = DEFAULT_WEIGHTS, reach: ReachArea = DEFAULT_REACH) -> tuple[Move, ...]:
+    """The moves that finish `plan`'s solution from the partial build `placed` (pieces in
+    their planned places), taking the other pieces from where `layout` (the loose blocks
+    as they lie now, the plan's build area) has them: the cheapest order (uniform-cost
+    search over the builds containing `placed`, only builds the shape can be finished
+    from), a direct move where one is free of the placed cells and the table blocks,
+    else a re-grasp via a free spot. PlanningError when no order finishes it."""
+    from soma_drake.core.planner import _Context, _graph, _move  # the planner's own grasp tests
+
+    shape = plan.shape
+    pieces = shape.pieces
+    g = gripper_config(plan.gripper if gripper is None else gripper) if not isinstance(gripper, GripperConfig) \
+        else gripper
+    placements = plan.placements
+    order = [p.piece for p in placements]
+    if order != list(pieces.names):
+        raise PlanningError(f"partial build: the plan's placements ({', '.join(order)}) are not in the piece "
+                            f"order {', '.join(pieces.names)}")
+    unknown = sorted(set(placed) - set(order))
+    if unknown:
+        raise PlanningError(f"partial build: placed pieces {', '.join(unknown)} are not in the plan")
+    rest = [p for p in order if p not in placed]
+    loose = {b.piece for b in layout.blocks}
+    missing = [p for p in rest if p not in loose]
+    if missing:
+        raise PlanningError(f"partial build: pieces {', '.join(missing)} are neither placed nor on the table")
+    if not rest:
+        return ()
+    layout = Layout(tuple(b for b in layout.blocks if b.piece in rest), plan.layout.target_x, plan.layout.target_y,
+                    plan.layout.target_yaw, plan.layout.unit)
+    wrist_reach = g.lateral_reach if not g.can_tilt else 0.0
+
+    def spot():
+        spots = find_spots(layout, shape.extent, reach, 1, pieces, wrist_reach=wrist_reach)
+        return spots[0] if spots else None
+
+    ctx = _Context(shape, layout, MovePlanner(g, weights, layout.unit), spot, weights)
+    graph = _graph(shape, placements)
+    full = graph.full
+    start = sum(1 << order.index(p) for p in placed)
+    if start and not graph.can_finish(start):
+        raise PlanningError(f"partial build: no order of {', '.join(rest)} finishes {shape.name!r} from the "
+                            f"build of {', '.join(placed)}")
+    best = {start: 0.0}
+    parent: dict[int, tuple] = {}
+    tie = itertools.count()
+    heap = [(0.0, next(tie), start)]
+    while heap:
+        cost, _, build = heapq.heappop(heap)
+        if cost > best.get(build, math.inf):
+            continue
+        if build == full:
+            steps = []
+            while build != start:
+                prev, i, choice = parent[build]
+                steps.append((i, choice))
+                build = prev
+            return tuple(_moves(ctx, placements, reversed(steps), _move))
+        occ = graph.occupied(build)
+        for i in graph.viable_next(build):
+            on_table = full & ~build & ~(1 << i)
+            nb = build | 1 << i
+            c = next((c for c in ctx.direct(placements[i]) if c.free(occ, on_table)), None)
+            if c is not None:
+                step, step_cost = ("direct", c), c.cost
+            else:
+                rg = ctx.regrasp(placements[i])
+                r = None if rg is None else rg.best(occ, on_table)
+                if r is None:
+                    continue
+                step, step_cost = ("regrasp", (r[1], r[2])), r[0] + weights.k_regrasp
+            if cost + step_cost < best.get(nb, math.inf):
+                best[nb] = cost + step_cost
+                parent[nb] = (build, i, step)
+                heapq.heappush(heap, (cost + step_cost, next(tie), nb))
+    raise PlanningError(f"partial build: no free grasp finishes {shape.name!r} from the build of "
+                        f"{', '.join(placed) or 'nothing'} with {', '.join(rest)} where they lie now, with the "
+                        f"{g.name} gripper")
+
+
+def _moves(ctx, placements, steps, make_move):
+    for i, (kind, choice) in steps:
+        if kind == "direct":
+            yield make_move(choice, "place", cells=placements[i].cells)
+        else:
+            c1, c2 = choice
+            yield make_move(c1, "regrasp", release_pose=ctx.spot.pose(c1.piece.name, c1.item[0]))
+            yield make_move(c2, "place", cells=placements[i].cells)
+
+
+@dataclass(frozen=True)
+class Recovery:
+    """What `replan_from_partial` decided: the pieces kept, those taken out and re-placed,
+    and the moves that finish the build (re-placements first)."""
+
+    kept: tuple[str, ...]
+    replaced: tuple[str, ...]
+    checks: tuple[PlacementCheck, ...]
+    moves: tuple[Move, ...]
+
+    def describe(self) -> str:
+        bad = ", ".join(c.describe() for c in self.checks if not c.ok)
+        return (f"kept {', '.join(self.kept) or 'none'}; re-place {', '.join(self.replaced) or 'none'}"
+                f"{' (' + bad + ')' if bad else ''}; {len(self.moves)} moves to finish")
+
+
+def replan_from_partial(plan: AssemblyPlan, placed_now: Mapping[str, np.ndarray], layout: Layout,
+                        centres: Mapping[str, np.ndarray] | None = None, *,
+                        position_tolerance: float = POSITION_TOLERANCE, angle_tolerance: float = ANGLE_TOLERANCE,
+                        weights: CostWeights = DEFAULT_WEIGHTS, reach: ReachArea = DEFAULT_REACH) -> Recovery:
+    """The rest of `plan` from a partial build: `placed_now` maps each piece in the build
+    area to its pose X_TB as seen now, `layout` holds the loose blocks as they lie now,
+    `centres[piece]` the block's centre in its own frame (errors are taken there). Blocks
+    within tolerance of their planned poses are kept; a misplaced one is re-placed where it
+    lies (`replace_move`) unless a placed block rests on it (PlanningError: it cannot be
+    taken out); the pieces on the table are planned from there (`plan_rest`)."""
+    place = planned_placements(plan)
+    checks = []
+    for piece, X in placed_now.items():
+        if piece not in place:
+            raise PlanningError(f"partial build: block {piece} is in the build but the plan does not place it")
+        checks.append(check_placement(piece, place[piece].release_X_TB, X, None if centres is None
+                                      else centres.get(piece), position_tolerance=position_tolerance,
+                                      angle_tolerance=angle_tolerance))
+    bad = [c.piece for c in checks if not c.ok]
+    cells = {p: place[p].cells for p in placed_now}
+    for p in bad:
+        blocked = sorted(resting_on(cells, p))
+        if blocked:
+            what = next(c for c in checks if c.piece == p).describe()
+            raise PlanningError(f"partial build: misplaced block {what}, carries {', '.join(blocked)}; "
+                                "it cannot be taken out")
+    replace = tuple(replace_move(place[p], placed_now[p]) for p in bad)
+    rest = plan_rest(plan, tuple(placed_now), layout, weights=weights, reach=reach)
+    kept = tuple(c.piece for c in checks if c.ok)
+    return Recovery(kept, tuple(bad), tuple(checks), replace + rest)
+
+
+__all__ = ["POSITION_TOLERANCE", "ANGLE_TOLERANCE", "PlacementCheck", "pose_error", "check_placement", "table_pose",
+           "planned_placements", "resting_on", "replace_move", "plan_rest", "Recovery", "replan_from_partial"]
+
+
+def table_pose(piece, X_TB: np.ndarray, unit: float, *, max_tilt: float = math.radians(5.0)) -> BlockPose:
+    """The planner's `BlockPose` (label, footprint centre, yaw in [0, pi/2)) of a block of
+    `piece` lying flat on the table at X_TB (its rotation one of the 24 up to a yaw).
+    PlanningError when it lies tilted by more than `max_tilt` (leaning, knocked over)."""
+    from soma_drake.core.poses import oriented_box, rot_z
+    from soma_drake.core.rotations import ROTATIONS, label_of
+
+    X = np.asarray(X_TB, dtype=float)
+    R = X[:3, :3]
+    best = None
+    for i, R_L in enumerate(ROTATIONS):
+        Rz = R @ np.asarray(R_L, dtype=float).T
+        if best is None or Rz[2, 2] > best[0]:
+            best = (Rz[2, 2], i, Rz)
+    c, i, Rz = best
+    tilt = math.acos(max(-1.0, min(1.0, float(c))))
+    if tilt > max_tilt:
+        raise PlanningError(f"block {piece.name}: lies tilted by {math.degrees(tilt):.1f} deg, not flat on the table")
+    yaw = math.atan2(Rz[1, 0], Rz[0, 0])
+    quarter = math.floor(yaw / (math.pi / 2) + 1e-9)
+    yaw -= quarter * math.pi / 2  # into [0, pi/2); the label takes the quarter turns
+    label = label_of(np.rint(rot_z(quarter * math.pi / 2) @ np.asarray(ROTATIONS[i], dtype=float)))
+    centre, _ = oriented_box(piece, label, unit)
+    p = X[:3, 3] + rot_z(yaw) @ centre
+    return BlockPose(piece.name, int(label), float(p[0]), float(p[1]), float(yaw))

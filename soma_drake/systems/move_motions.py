@@ -1,0 +1,121 @@
+"""Timed, collision-checked motions for one move at a time, from the scene as it is now.
+
+The open loop times a whole plan at once (`station.execution.plan_motions`, its scene
+tops from the planned layout). The closed loop re-plans as it goes: each move is timed
+when it is about to run, from where the arm's schedule ends (joints, opening, tilt), with
+the clear height taken over the blocks where they are now (seen, not planned), and
+verified by Drake's collision checker (`station.execution.make_checker`) against that
+scene before it is handed to the controller. Survey poses and the go-home are
+joint-space minimum-jerk moves (`systems.controller.go_home_motion`), verified the same way.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+from typing import Mapping
+
+import numpy as np
+from pydrake.math import RigidTransform
+
+from soma_drake.core.plan import Move
+from soma_drake.errors import PlanningError
+from soma_drake.motion.config import TrajectoryConfig
+from soma_drake.motion.keyframes import cube_corners, move_keyframes
+from soma_drake.motion.timed_motion import TimedMotion
+from soma_drake.station.execution import arm_ik, block_names, make_checker, station_arm
+from soma_drake.systems.controller import go_home_motion
+
+
+def scene_top(pieces, scene_T: Mapping[str, np.ndarray], unit: float) -> float:
+    """The highest point (table z) of the blocks of `scene_T` (piece -> X_TB)."""
+    tops = [float((cube_corners(pieces[p], unit) @ X[:3, :3].T + X[:3, 3])[:, 2].max()) for p, X in scene_T.items()]
+    return max(tops, default=0.0)
+
+
+@dc.dataclass
+class ArmEnd:
+    """Where the schedule handed to the controller ends: joints, gripper opening, tilt."""
+
+    q: np.ndarray
+    opening: float
+    tilt: float
+
+
+class MoveMotions:
+    """Times and verifies moves one at a time for a scenario's station (see module doc)."""
+
+    def __init__(self, scenario, config: TrajectoryConfig | None = None):
+        from soma_drake.motion.trajectories import _Builder, _ik_tool  # the open loop's own timing
+
+        self.scenario = scenario
+        self.gripper = scenario.gripper_config()
+        self.pieces = scenario.piece_set()
+        self.unit = scenario.unit
+        self.config = config or TrajectoryConfig()
+        self.arm = station_arm(scenario)
+        self.ik = arm_ik(self.arm)
+        self.builder = _Builder(self.ik, _ik_tool(self.ik, self.arm), self.gripper, scenario.arm_limits, self.config)
+        self.checker = make_checker(scenario)
+        self.names = block_names(scenario)  # piece -> model instance name
+        self.q_home = np.asarray(scenario.arm_initial_q(), dtype=float)
+
+    def start(self) -> ArmEnd:
+        return ArmEnd(self.q_home.copy(), self.gripper.max_opening, 0.0)
+
+    def _scene_W(self, scene_T: Mapping[str, np.ndarray]) -> dict:
+        return {self.names[p]: np.asarray(X, dtype=float) for p, X in scene_T.items() if p in self.names}
+
+    def move(self, index: int, move: Move, end: ArmEnd, scene_T: Mapping[str, np.ndarray]) -> TimedMotion:
+        """The timed motion of `move` (label "move {index+1} ...") from `end`, its clear
+        height over the scene (piece -> X_TB now) and the block where it is put; not yet
+        verified."""
+        top = max(scene_top(self.pieces, scene_T, self.unit),
+                  scene_top(self.pieces, {move.piece: move.release_X_TB}, self.unit))
+        kf = move_keyframes(move, RigidTransform(), self.gripper, top, self.pieces[move.piece], unit=self.unit,
+                            config=self.config.keyframes)
+        label = f"move {index + 1} ({move.kind} {move.piece})"
+        return self.builder.move_motion(index, label, move.kind, kf, np.asarray(end.q, dtype=float), end.opening,
+                                        end.tilt, self.names.get(move.piece, f"block_{move.piece}"))
+
+    def joint_move(self, q_to, end: ArmEnd, *, kind: str, label: str) -> TimedMotion:
+        """A minimum-jerk joint-space move from `end` to q_to (survey pose or home)."""
+        m = go_home_motion(end.q, q_to, self.scenario.arm_limits, opening=end.opening, tilt=end.tilt, label=label,
+                           forward_kinematics=self.ik.fk if hasattr(self.ik, "fk") else None)
+        return dc.replace(m, kind=kind) if kind != m.kind else m
+
+    def home(self, end: ArmEnd, scene_T) -> TimedMotion:
+        """The open loop's go-home (transit to the initial joints)."""
+        return self.builder.home_motion(np.asarray(end.q, dtype=float), self.q_home, end.opening, end.tilt)
+
+    def verify(self, motions, scene_T: Mapping[str, np.ndarray]):
+        """Collision-checks `motions` in order from the scene (piece -> X_TB now; blocks not
+        named stay at the scenario's poses); CollisionError (a PlanningError) names the first
+        failure. Returns the report."""
+        return self.checker.verify(list(motions), scene=self._scene_W(scene_T))
+
+    @staticmethod
+    def end_of(motion: TimedMotion) -> ArmEnd:
+        T = motion.q.end_time()
+        return ArmEnd(motion.q.value(T).ravel().copy(), float(motion.opening.value(motion.opening.end_time())[0, 0]),
+                      float(motion.tilt.value(motion.tilt.end_time())[0, 0]))
+
+
+def survey_joints(mm: MoveMotions, X_WC_goal: RigidTransform, X_GC: RigidTransform, q_near) -> np.ndarray:
+    """Arm joints putting the wrist camera at X_WC_goal (or turned about its optical axis
+    when that is out of reach). PlanningError if no turn is reachable."""
+    from pydrake.math import RotationMatrix
+
+    error = None
+    for turn in (0.0, np.pi, np.pi / 2, -np.pi / 2):
+        X_WG = X_WC_goal @ RigidTransform(RotationMatrix.MakeZRotation(turn)) @ X_GC.inverse()
+        for dq6 in (0.0, np.pi / 2, -np.pi / 2):
+            seed = np.asarray(q_near, dtype=float).copy()
+            seed[5] += dq6
+            try:
+                return mm.ik.solve(X_WG, seed)
+            except PlanningError as e:
+                error = e
+    raise error
+
+
+__all__ = ["ArmEnd", "MoveMotions", "scene_top", "survey_joints"]

@@ -1,0 +1,434 @@
+"""PlannerSystem: the closed loop's state machine -- perceive, plan, act, verify, recover.
+
+A LeafSystem in the shape of the manipulation course's clutter-clearing planner: the
+mode, the plan and what was handed to the controller live in abstract state; one periodic
+unrestricted update does all the work (reading the blocks, planning, timing and checking
+trajectories); the outputs only return what the state holds.
+
+States (paper §4-§7 as a loop, issue 10):
+
+  OBSERVE_TARGET  the target shape (given by name or file; `--target observe` is not built yet)
+  SURVEY_BLOCKS   find the loose blocks: ground truth reads their poses from the plant
+                  (`body_poses` input); depth drives the arm to the overview pose with a
+                  verified trajectory, triggers a capture (`capture` output, read by
+                  `TriggeredPerception`) and reads its `detections` once the arm is still
+  PLAN            `core.planner.plan_assembly` on the layout seen
+  EXECUTE         move i: checks the block is where the move's pickup expects it (else
+                  RECOVER), times the move from where the arm's schedule ends over the scene
+                  as it is, verifies it with Drake's collision checker and hands it to the
+                  MotionController (`motions` output, a MotionBatch); waits for it to play
+  VERIFY          after a settle time, looks at the block: within 2 mm / 2 deg of the pose
+                  the move put it in, the next move; else RECOVER
+  RECOVER         re-plans the rest from the partial build (`core.partial_build`): correct
+                  pieces kept, a misplaced one taken out and re-placed, the loose ones from
+                  where they lie now
+  DONE / FAILED   the arm goes home; `status` says why a run failed
+
+Outputs: `motions` (MotionBatch) for the controller, `move` (MoveCommand: the move being
+made, abstract) and `status` (PlannerStatus: state, move i of n, last error, recoveries),
+`capture` (int serial: a new value asks the perception system for a view).
+Inputs: `controller_status` (ControllerStatus), `body_poses` (the plant's, for ground
+truth), `detections` (perception's Detections) and `X_WC` (the wrist camera's pose).
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import logging
+import math
+import time
+from typing import Mapping
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import EventStatus, LeafSystem
+
+from soma_drake.core.layout import Layout
+from soma_drake.core.partial_build import (ANGLE_TOLERANCE, POSITION_TOLERANCE, PlacementCheck, check_placement,
+                                           planned_placements,
+                                           replan_from_partial, table_pose)
+from soma_drake.core.plan import AssemblyPlan, Move
+from soma_drake.errors import PlanningError, SomaError
+from soma_drake.perception.results import Detections
+from soma_drake.systems.controller import ControllerStatus, MotionBatch, _Immutable, _idle_status
+from soma_drake.systems.move_motions import ArmEnd, MoveMotions, survey_joints
+
+log = logging.getLogger(__name__)
+
+STATES = ("OBSERVE_TARGET", "SURVEY_BLOCKS", "PLAN", "EXECUTE", "VERIFY", "RECOVER", "DONE", "FAILED")
+PERCEPTION_MODES = ("ground_truth", "depth")
+
+
+@dc.dataclass(frozen=True)
+class MoveCommand(_Immutable):
+    """The move being made (the `move` output): frames of the grasp frame G in the world."""
+
+    index: int = -1  # into the moves made so far (-1: none)
+    kind: str = ""  # place / regrasp / preposition / survey / home
+    piece: str = ""
+    pickup_X_WG: np.ndarray = dc.field(default_factory=lambda: np.eye(4))
+    release_X_WG: np.ndarray = dc.field(default_factory=lambda: np.eye(4))
+    pickup_tilt: float = 0.0
+    release_tilt: float = 0.0
+    opening: float = 0.0
+
+
+@dc.dataclass(frozen=True)
+class PlannerStatus(_Immutable):
+    """What the planner is doing (the `status` output)."""
+
+    state: str = "OBSERVE_TARGET"
+    move_index: int = 0  # moves started so far
+    n_moves: int = 0  # moves planned (grows with recoveries)
+    blocks_placed: int = 0
+    n_blocks: int = 0
+    recoveries: int = 0
+    error: str = ""
+
+    @property
+    def finished(self) -> bool:
+        return self.state in ("DONE", "FAILED")
+
+
+@dc.dataclass(frozen=True)
+class _State(_Immutable):
+    mode: str = "OBSERVE_TARGET"
+    t_mode: float = 0.0
+    plan: AssemblyPlan | None = None
+    queue: tuple = ()  # moves still to make
+    made: tuple = ()  # moves made (handed over), in order
+    current: Move | None = None
+    placed: tuple = ()  # pieces in the build, in order
+    n_planned: int = 0
+    emitted: int = 0  # motions handed to the controller so far
+    batch: MotionBatch = MotionBatch()
+    end: ArmEnd | None = None
+    wait_until: float = -1.0
+    capture_serial: int = 0
+    detections_seen: int = 0  # capture serial whose detections were read
+    layout: Layout | None = None
+    homed: bool = False
+    timeline: tuple = ()  # (t, state, note)
+    recoveries: tuple = ()  # dicts
+    attempts: tuple = ()  # (piece, recoveries of it)
+    error: str = ""
+    perception_s: float = 0.0  # wall time spent in perception and looks
+    planning_s: float = 0.0  # wall time spent planning and re-planning
+    motion_s: float = 0.0  # wall time timing and verifying motions
+    min_clearance: float = math.inf
+
+
+class PlannerSystem(LeafSystem):
+    """The closed loop's planner state machine (see the module docstring).
+
+    `block_bodies` maps each piece to the body index of its block in the station plant
+    (the `body_poses` input is indexed by body). `perception` is "ground_truth" (blocks
+    from the plant) or "depth" (the loose blocks from the `detections` input after a
+    survey; placements are confirmed from the plant, which a wrist view of the build does
+    not yet do). The target shape is the scenario's."""
+
+    def __init__(self, scenario, block_bodies: Mapping[str, int], *, perception: str = "ground_truth",
+                 strategy: str = "first", period: float = 0.05, settle: float = 0.25,
+                 position_tolerance: float = POSITION_TOLERANCE, angle_tolerance: float = ANGLE_TOLERANCE,
+                 pickup_tolerance: tuple[float, float] = (0.005, math.radians(5.0)),
+                 max_recoveries_per_block: int = 2, X_GC: RigidTransform | None = None,
+                 detection_timeout: float = 1.0, motions: MoveMotions | None = None):
+        super().__init__()
+        if perception not in PERCEPTION_MODES:
+            raise PlanningError(f"PlannerSystem: perception {perception!r} is not one of {', '.join(PERCEPTION_MODES)}")
+        if perception == "depth" and X_GC is None:
+            raise PlanningError("PlannerSystem: depth perception needs X_GC, the wrist camera on the gripper")
+        self.scenario = scenario
+        self.perception = perception
+        self.strategy = strategy
+        self.shape = scenario.shape()
+        self.pieces = scenario.piece_set()
+        self.unit = scenario.unit
+        self.gripper = scenario.gripper_config()
+        self._bodies = dict(block_bodies)
+        self._settle = float(settle)
+        self._tol = (float(position_tolerance), float(angle_tolerance))
+        self._pickup_tol = (float(pickup_tolerance[0]), float(pickup_tolerance[1]))
+        self._max_recoveries = int(max_recoveries_per_block)
+        self._X_GC = X_GC
+        self._detection_timeout = float(detection_timeout)
+        self._centres = {p.name: (p.cells_array + 0.5).mean(axis=0) * self.unit for p in self.pieces}
+        self.mm = motions or MoveMotions(scenario)
+
+        self.DeclareAbstractInputPort("controller_status", AbstractValue.Make(_idle_status()))
+        self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
+        self.DeclareAbstractInputPort("detections", AbstractValue.Make(Detections()))
+        self.DeclareAbstractInputPort("capture_done", AbstractValue.Make(0))
+        self._state = self.DeclareAbstractState(AbstractValue.Make(_State(end=self.mm.start())))
+        on_state = {self.all_state_ticket()}
+        self.DeclareAbstractOutputPort("motions", lambda: AbstractValue.Make(MotionBatch()),
+                                       self._calc_motions, prerequisites_of_calc=on_state)
+        self.DeclareAbstractOutputPort("move", lambda: AbstractValue.Make(MoveCommand()),
+                                       self._calc_move, prerequisites_of_calc=on_state)
+        self.DeclareAbstractOutputPort("status", lambda: AbstractValue.Make(PlannerStatus()),
+                                       self._calc_status, prerequisites_of_calc=on_state)
+        self.DeclareAbstractOutputPort("capture", lambda: AbstractValue.Make(0),
+                                       self._calc_capture, prerequisites_of_calc=on_state)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
+
+    # ---- outputs: what the state holds ------------------------------------------------
+    def _get(self, context) -> _State:
+        return context.get_abstract_state(self._state).get_value()
+
+    def _calc_motions(self, context, output):
+        output.set_value(self._get(context).batch)
+
+    def _calc_capture(self, context, output):
+        output.set_value(self._get(context).capture_serial)
+
+    def _calc_move(self, context, output):
+        s = self._get(context)
+        m = s.current
+        if m is None:
+            output.set_value(MoveCommand())
+            return
+        output.set_value(MoveCommand(len(s.made) - 1, m.kind, m.piece, np.asarray(m.pickup_X_TG, float).copy(),
+                                     np.asarray(m.release_X_TG, float).copy(), float(m.pickup_tilt),
+                                     float(m.release_tilt), float(m.opening)))
+
+    def _calc_status(self, context, output):
+        output.set_value(self.status_of(self._get(context)))
+
+    def status_of(self, s: _State) -> PlannerStatus:
+        return PlannerStatus(s.mode, len(s.made), s.n_planned, len(s.placed), len(self.shape.pieces),
+                             len(s.recoveries), s.error)
+
+    def state(self, context) -> _State:
+        """The planner's whole state (timeline, recoveries, plan) from its own context."""
+        return self._get(context)
+
+    # ---- what the planner sees ----------------------------------------------------------
+    def _truth(self, context) -> dict[str, np.ndarray]:
+        """piece -> X_TB of every block as the plant has it (the world is the table frame)."""
+        poses = self.GetInputPort("body_poses").Eval(context)
+        return {p: poses[i].GetAsMatrix4() for p, i in self._bodies.items()}
+
+    def _loose_layout(self, scene: Mapping[str, np.ndarray], placed, base: Layout) -> Layout:
+        blocks = [table_pose(self.pieces[p], X, self.unit) for p, X in scene.items() if p not in placed]
+        return Layout(tuple(blocks), base.target_x, base.target_y, base.target_yaw, base.unit)
+
+    def _scene(self, context, s: _State) -> dict[str, np.ndarray]:
+        """piece -> X_TB the planner believes now: the plant's poses (ground truth), or the
+        detected loose blocks and the placed ones where they were confirmed (depth)."""
+        truth = self._truth(context)
+        if self.perception == "ground_truth" or s.layout is None:
+            return truth
+        scene = {b.piece: b.X_TB(self.pieces[b.piece], self.unit) for b in s.layout.blocks}
+        for p in s.placed:
+            scene[p] = truth[p]  # placements are confirmed from the plant (see the class doc)
+        return scene
+
+    # ---- the update: one step of the state machine ---------------------------------------
+    def _update(self, context, state):
+        s = self._get(context)
+        t = context.get_time()
+        try:
+            new = self._step(context, s, t)
+        except SomaError as e:
+            log.warning("planner: %s", e)
+            new = self._go(s, "FAILED", t, str(e), error=str(e))
+            new = self._home(context, new, t)
+        if new is not s:
+            state.get_mutable_abstract_state(self._state).set_value(new)
+        return EventStatus.Succeeded()
+
+    def _go(self, s: _State, mode: str, t: float, note: str = "", **changes) -> _State:
+        log.info("planner t=%.2f: %s -> %s %s", t, s.mode, mode, note)
+        return dc.replace(s, mode=mode, t_mode=t, timeline=s.timeline + ((round(t, 4), mode, note),), **changes)
+
+    def _controller_idle(self, context, s: _State) -> bool:
+        st: ControllerStatus = self.GetInputPort("controller_status").Eval(context)
+        return st.done and st.index >= s.emitted - 1
+
+    def _hand_over(self, s: _State, motions, scene) -> _State:
+        """Verifies `motions` against the scene and hands them to the controller."""
+        w = time.perf_counter()
+        report = self.mm.verify(motions, scene)
+        c = report.min_clearance
+        end = self.mm.end_of(motions[-1])
+        batch = MotionBatch(s.batch.serial + 1, tuple(motions))
+        return dc.replace(s, batch=batch, emitted=s.emitted + len(motions), end=end,
+                          motion_s=s.motion_s + time.perf_counter() - w,
+                          min_clearance=min(s.min_clearance, math.inf if c is None else c.distance))
+
+    def _home(self, context, s: _State, t: float) -> _State:
+        if s.homed:
+            return s
+        try:
+            w = time.perf_counter()
+            motion = self.mm.home(s.end, None)
+            s = dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w)
+            return dc.replace(self._hand_over(s, [motion], self._scene(context, s)), homed=True)
+        except SomaError as e:
+            log.warning("planner: go home: %s", e)
+            return dc.replace(s, homed=True, error=s.error or f"go home: {e}")
+
+    def _step(self, context, s: _State, t: float) -> _State:
+        mode = s.mode
+        if mode == "OBSERVE_TARGET":
+            return self._go(s, "SURVEY_BLOCKS", t, f"target {self.shape.name} (given)")
+        if mode == "SURVEY_BLOCKS":
+            return self._survey(context, s, t)
+        if mode == "PLAN":
+            w = time.perf_counter()
+            from soma_drake.core.planner import plan_assembly
+            plan = plan_assembly(self.shape, s.layout, self.gripper, strategy=self.strategy)
+            dt = time.perf_counter() - w
+            s = dc.replace(s, plan=plan, queue=plan.moves, n_planned=len(plan.moves), planning_s=s.planning_s + dt)
+            return self._go(s, "EXECUTE", t, f"{len(plan.moves)} moves ({plan.regrasps} re-grasps), "
+                                             f"{1e3 * dt:.0f} ms")
+        if mode == "EXECUTE":
+            return self._execute(context, s, t)
+        if mode == "VERIFY":
+            return self._verify(context, s, t)
+        if mode == "RECOVER":
+            return self._recover(context, s, t)
+        if mode in ("DONE", "FAILED"):
+            return s
+        raise PlanningError(f"planner: unknown state {mode!r}")
+
+    # ---- SURVEY_BLOCKS ------------------------------------------------------------------
+    def _survey(self, context, s: _State, t: float) -> _State:
+        base = self.scenario.layout()
+        if self.perception == "ground_truth":
+            w = time.perf_counter()
+            layout = self._loose_layout(self._truth(context), (), base)
+            s = dc.replace(s, layout=layout, perception_s=s.perception_s + time.perf_counter() - w)
+            return self._go(s, "PLAN", t, f"{len(layout.blocks)} blocks from the plant")
+        # Depth: overview pose (a verified joint move), still, capture, detections.
+        if s.capture_serial == 0 and s.emitted == 0:
+            from soma_drake.perception.views import overview_pose
+            w = time.perf_counter()
+            q = survey_joints(self.mm, RigidTransform(overview_pose()), self._X_GC, s.end.q)
+            motion = self.mm.joint_move(q, s.end, kind="survey", label="survey overview")
+            s = dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w)
+            return self._hand_over(s, [motion], self._truth(context))
+        if s.capture_serial == 0:
+            if self._controller_idle(context, s):
+                return dc.replace(s, capture_serial=1, wait_until=t)
+            return s
+        det: Detections = self.GetInputPort("detections").Eval(context)
+        got = self.GetInputPort("capture_done").Eval(context)
+        if got != s.capture_serial:
+            if t - s.wait_until > self._detection_timeout:
+                raise PlanningError(f"survey: no detections {self._detection_timeout:.1f} s after the capture")
+            return s
+        missing = sorted(set(self.pieces.names) - {b.piece for b in det.blocks})
+        if missing:
+            raise PlanningError(f"survey: blocks {', '.join(missing)} not detected from the overview")
+        layout = Layout(tuple(b.block_pose() for b in det.blocks), base.target_x, base.target_y, base.target_yaw,
+                        base.unit)
+        s = dc.replace(s, layout=layout, detections_seen=s.capture_serial, perception_s=s.perception_s + det.time_s)
+        return self._go(s, "PLAN", t, f"{len(layout.blocks)} blocks detected ({det.time_s * 1e3:.0f} ms)")
+
+    # ---- EXECUTE ------------------------------------------------------------------------
+    def _execute(self, context, s: _State, t: float) -> _State:
+        if s.current is not None:  # handed over: wait for it to play, then look
+            if self._controller_idle(context, s):
+                return self._go(s, "VERIFY", t, f"move {len(s.made)} ({s.current.kind} {s.current.piece})",
+                                wait_until=t + self._settle)
+            return s
+        if not s.queue:
+            bad = self._misplaced(s, self._scene(context, s))
+            if bad is not None:
+                return self._go(s, "RECOVER", t, f"final look: {bad.describe()}", error=bad.describe())
+            s = self._home(context, s, t)
+            return self._go(s, "DONE", t, f"{len(s.placed)} blocks placed")
+        move = s.queue[0]
+        scene = self._scene(context, s)
+        bad = self._misplaced(s, scene)
+        if bad is not None:  # a look at the build before every move: is everything still in place?
+            return self._go(s, "RECOVER", t, f"before move {len(s.made) + 1}: {bad.describe()}", error=bad.describe())
+        # Is the block where this move's pickup expects it?
+        X_now = scene.get(move.piece)
+        X_exp = self._pickup_X_TB(move)
+        if X_now is not None:
+            chk = check_placement(move.piece, X_exp, X_now, self._centres[move.piece],
+                                  position_tolerance=self._pickup_tol[0], angle_tolerance=self._pickup_tol[1])
+            if not chk.ok:
+                return self._go(s, "RECOVER", t, f"before move {len(s.made) + 1}: {chk.describe().replace('planned', 'expected')}",
+                                error=chk.describe().replace('planned', 'expected'))
+        w = time.perf_counter()
+        index = len(s.made)
+        motion = self.mm.move(index, move, s.end, scene)
+        s = dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w)
+        s = self._hand_over(s, [motion], scene)
+        return dc.replace(s, current=move, queue=s.queue[1:], made=s.made + (move,))
+
+    def _misplaced(self, s: _State, scene) -> PlacementCheck | None:
+        """The first placed block off its planned pose by more than the tolerance, or None."""
+        place = planned_placements(s.plan)
+        for p in s.placed:
+            chk = check_placement(p, place[p].release_X_TB, scene[p], self._centres[p],
+                                  position_tolerance=self._tol[0], angle_tolerance=self._tol[1])
+            if not chk.ok:
+                return chk
+        return None
+
+    def _pickup_X_TB(self, move: Move) -> np.ndarray:
+        """Where the block must lie for the move's pickup: X_TG * Trans(finger_offset) *
+        Ry(pickup_tilt) * X_PB (the block held rigidly in the pad frame, `core.plan.Move`)."""
+        c, sn = math.cos(move.pickup_tilt), math.sin(move.pickup_tilt)
+        X_GP = np.array([[c, 0, sn, self.gripper.finger_offset], [0, 1, 0, 0], [-sn, 0, c, 0], [0, 0, 0, 1.0]])
+        return np.asarray(move.pickup_X_TG, float) @ X_GP @ np.asarray(move.X_PB, float)
+
+    # ---- VERIFY -------------------------------------------------------------------------
+    def _verify(self, context, s: _State, t: float) -> _State:
+        if t < s.wait_until:
+            return s
+        move = s.current
+        w = time.perf_counter()
+        X = self._truth(context)[move.piece]
+        chk = check_placement(move.piece, move.release_X_TB, X, self._centres[move.piece],
+                              position_tolerance=self._tol[0], angle_tolerance=self._tol[1])
+        s = dc.replace(s, perception_s=s.perception_s + time.perf_counter() - w)
+        placed = s.placed + ((move.piece,) if move.kind == "place" and move.piece not in s.placed else ())
+        s = dc.replace(s, current=None, placed=placed)
+        if chk.ok:
+            return self._go(s, "EXECUTE", t, f"{move.piece} within {1e3 * chk.position_error:.2f} mm / "
+                                             f"{math.degrees(chk.angle_error):.2f} deg")
+        return self._go(s, "RECOVER", t, f"after move {len(s.made)}: {chk.describe()}", error=chk.describe())
+
+    # ---- RECOVER ------------------------------------------------------------------------
+    def _recover(self, context, s: _State, t: float) -> _State:
+        w0 = time.perf_counter()
+        scene = self._scene(context, s)
+        plan = s.plan
+        # Placed: the pieces the loop put into the build; loose: the others, where they lie.
+        placed_now = {p: scene[p] for p in s.placed}
+        counts = dict(s.attempts)
+        culprit = s.error.split(" ", 1)[0] if s.error else ""
+        counts[culprit] = counts.get(culprit, 0) + 1
+        if counts[culprit] > self._max_recoveries:
+            raise PlanningError(f"recovery: {culprit} still wrong after {self._max_recoveries} recoveries ({s.error})")
+        loose = self._loose_layout({p: X for p, X in scene.items() if p not in placed_now}, (), s.layout or plan.layout)
+        rec = replan_from_partial(plan, placed_now, loose, self._centres, position_tolerance=self._tol[0],
+                                  angle_tolerance=self._tol[1])
+        dt = time.perf_counter() - w0
+        placed = tuple(p for p in s.placed if p in rec.kept)
+        info = {"t": round(t, 4), "detected": s.error, "action": rec.describe(), "replaced": list(rec.replaced),
+                "moves": len(rec.moves), "planning_ms": 1e3 * dt}
+        s = dc.replace(s, queue=rec.moves, placed=placed, n_planned=len(s.made) + len(rec.moves),
+                       recoveries=s.recoveries + (info,), attempts=tuple(counts.items()), error="",
+                       planning_s=s.planning_s + dt)
+        return self._go(s, "EXECUTE", t, rec.describe())
+
+
+def block_body_indices(plant, pieces) -> dict[str, int]:
+    """piece -> body index of its block (`block_<piece>`) in the station plant."""
+    from soma_drake.models.blocks import block_body
+
+    out = {}
+    for p in pieces:
+        instance = plant.GetModelInstanceByName(f"block_{p.name}")
+        out[p.name] = int(block_body(plant, instance).index())
+    return out
+
+
+__all__ = ["STATES", "PERCEPTION_MODES", "MoveCommand", "PlannerStatus", "PlannerSystem", "block_body_indices"]

@@ -7,6 +7,13 @@ Toppra-timed trajectory, all of which Drake's collision checker verifies before 
 moves; the MotionController then plays them into the simulated station. At the end the
 blocks' poses are read from the plant and compared with the plan.
 
+`--perception ground_truth|depth|rgb+depth` runs the closed loop instead
+(`soma_drake.closed_loop`): the PlannerSystem inside the simulation sees the blocks (plant
+poses, or the wrist camera's depth images), plans, times and verifies one move at a time,
+checks every placement and re-plans from the partial build when a block is off; report.json
+then also holds the planner's state timeline and its recoveries. `none` (the default) is
+the open loop.
+
 Writes into --out DIR: report.json, time_split.png and (unless --no-replay) replay.html, a
 Meshcat static-HTML replay. Exit 0 only when every block ends within 2 mm and 2 deg of its
 planned pose; 1 when the assembly failed; 2 on bad input or an unexecutable plan (one line
@@ -43,6 +50,10 @@ def build_parser() -> OneLineErrorParser:
                    help="output directory (default: out/sim; made if missing)")
     p.add_argument("--meshcat", action="store_true", help="serve a live Meshcat view while it runs")
     p.add_argument("--no-replay", dest="replay", action="store_false", help="skip the Meshcat HTML replay")
+    p.add_argument("--perception", choices=("none", "ground_truth", "depth", "rgb+depth"), default="none",
+                   help="none: plan once from the scenario's layout and play it (open loop, the default); "
+                        "ground_truth / depth / rgb+depth: the closed loop (PlannerSystem) seeing the blocks "
+                        "through the plant or the wrist camera, checking every placement and recovering")
     return p
 
 
@@ -157,14 +168,28 @@ def _run(args) -> int:
     logging.basicConfig(level=logging.WARNING)
     scenario = load(args)
     out = make_output_dir(args.out, "--out")
-    result = run_assembly(scenario, out, strategy=args.strategy, replay=args.replay, live=args.meshcat,
-                          extra={"scenario": args.scenario or "default"}, on_stage=lambda text: print(text, flush=True))
+    extra = {"scenario": args.scenario or "default"}
+    if args.perception == "none":
+        result = run_assembly(scenario, out, strategy=args.strategy, replay=args.replay, live=args.meshcat,
+                              extra=extra, on_stage=lambda text: print(text, flush=True))
+    else:
+        from soma_drake.closed_loop import run_closed_loop
+
+        result = run_closed_loop(scenario, out, perception=args.perception, strategy=args.strategy,
+                                 replay=args.replay, live=args.meshcat, extra=extra,
+                                 on_stage=lambda text: print(text, flush=True))
+        r = result.report
+        for rec in r["recoveries"]:
+            print(f"recovery at {rec['t']:.2f} s: {rec['detected']} -> {rec['action']}")
+        if r["planner_state"] != "DONE":
+            print(f"planner {r['planner_state']}: {r['planner_error']}")
     r = result.report
     worst = max((b["position_error_mm"] for b in r["per_block"]), default=0.0)
+    c = r["min_clearance_m"]
     print(f"{'success' if result.success else 'FAILED'}: {r['shape']} with the {r['gripper']} gripper, "
           f"{r['blocks']} blocks in {r['simulated_assembly_time_s']:.1f} s simulated "
           f"({r['wall_time_s']:.1f} s wall), worst block {worst:.2f} mm, "
-          f"path {r['path_length_m']:.2f} m, min clearance {1e3 * r['min_clearance_m']:.1f} mm")
+          f"path {r['path_length_m']:.2f} m, min clearance {'-' if c is None else f'{1e3 * c:.1f} mm'}")
     for name, path in result.paths.items():
         print(f"wrote {path}")
     return 0 if result.success else 1

@@ -298,7 +298,7 @@ def table_pose(piece, X_TB: np.ndarray, unit: float, *, max_tilt: float = math.r
         raise PlanningError(f"block {piece.name}: lies tilted by {math.degrees(tilt):.1f} deg, not flat on the table")
     yaw = math.atan2(Rz[1, 0], Rz[0, 0])
     quarter = math.floor(yaw / (math.pi / 2) + 1e-9)
-    yaw -= quarter * math.pi / 2  # into [0, pi/2); the label takes the quarter turns
+    yaw = max(0.0, yaw - quarter * math.pi / 2)  # into [0, pi/2); the label takes the quarter turns
     label = label_of(np.rint(rot_z(quarter * math.pi / 2) @ np.asarray(ROTATIONS[i], dtype=float)))
     centre, _ = oriented_box(piece, label, unit)
     p = X[:3, 3] + rot_z(yaw) @ centre

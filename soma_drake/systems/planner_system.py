@@ -26,9 +26,10 @@ States (paper §4-§7 as a loop, issue 10):
 
 Outputs: `motions` (MotionBatch) for the controller, `move` (MoveCommand: the move being
 made, abstract) and `status` (PlannerStatus: state, move i of n, last error, recoveries),
-`capture` (int serial: a new value asks the perception system for a view).
+`capture` (CaptureRequest: a new serial asks `TriggeredPerception` for a view).
 Inputs: `controller_status` (ControllerStatus), `body_poses` (the plant's, for ground
-truth), `detections` (perception's Detections) and `X_WC` (the wrist camera's pose).
+truth), `detections` (perception's Detections) and `capture_done` (the serial of the
+capture they answer).
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ from soma_drake.errors import PlanningError, SomaError
 from soma_drake.perception.results import Detections
 from soma_drake.systems.controller import ControllerStatus, MotionBatch, _Immutable, _idle_status
 from soma_drake.systems.move_motions import ArmEnd, MoveMotions, survey_joints
+from soma_drake.systems.triggered_perception import CaptureRequest
 
 log = logging.getLogger(__name__)
 
@@ -105,8 +107,11 @@ class _State(_Immutable):
     batch: MotionBatch = MotionBatch()
     end: ArmEnd | None = None
     wait_until: float = -1.0
-    capture_serial: int = 0
-    detections_seen: int = 0  # capture serial whose detections were read
+    capture: CaptureRequest = CaptureRequest()
+    survey: tuple | None = None  # (name, X_TC) survey poses still to visit
+    survey_phase: str = ""
+    survey_fresh: bool = False
+    detections: Detections | None = None  # what the survey saw
     layout: Layout | None = None
     homed: bool = False
     timeline: tuple = ()  # (t, state, note)
@@ -133,7 +138,8 @@ class PlannerSystem(LeafSystem):
                  position_tolerance: float = POSITION_TOLERANCE, angle_tolerance: float = ANGLE_TOLERANCE,
                  pickup_tolerance: tuple[float, float] = (0.005, math.radians(5.0)),
                  max_recoveries_per_block: int = 2, X_GC: RigidTransform | None = None,
-                 detection_timeout: float = 1.0, motions: MoveMotions | None = None):
+                 detection_timeout: float = 1.0, closeups: bool = True, closeup_height: float = 0.25,
+                 motions: MoveMotions | None = None):
         super().__init__()
         if perception not in PERCEPTION_MODES:
             raise PlanningError(f"PlannerSystem: perception {perception!r} is not one of {', '.join(PERCEPTION_MODES)}")
@@ -153,6 +159,8 @@ class PlannerSystem(LeafSystem):
         self._max_recoveries = int(max_recoveries_per_block)
         self._X_GC = X_GC
         self._detection_timeout = float(detection_timeout)
+        self._closeups = bool(closeups)
+        self._closeup_height = float(closeup_height)
         self._centres = {p.name: (p.cells_array + 0.5).mean(axis=0) * self.unit for p in self.pieces}
         self.mm = motions or MoveMotions(scenario)
 
@@ -168,7 +176,7 @@ class PlannerSystem(LeafSystem):
                                        self._calc_move, prerequisites_of_calc=on_state)
         self.DeclareAbstractOutputPort("status", lambda: AbstractValue.Make(PlannerStatus()),
                                        self._calc_status, prerequisites_of_calc=on_state)
-        self.DeclareAbstractOutputPort("capture", lambda: AbstractValue.Make(0),
+        self.DeclareAbstractOutputPort("capture", lambda: AbstractValue.Make(CaptureRequest()),
                                        self._calc_capture, prerequisites_of_calc=on_state)
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
 
@@ -180,7 +188,7 @@ class PlannerSystem(LeafSystem):
         output.set_value(self._get(context).batch)
 
     def _calc_capture(self, context, output):
-        output.set_value(self._get(context).capture_serial)
+        output.set_value(self._get(context).capture)
 
     def _calc_move(self, context, output):
         s = self._get(context)
@@ -258,8 +266,8 @@ class PlannerSystem(LeafSystem):
                           min_clearance=min(s.min_clearance, math.inf if c is None else c.distance))
 
     def _home(self, context, s: _State, t: float) -> _State:
-        if s.homed:
-            return s
+        if s.homed or s.emitted == 0:  # home already, or never left it
+            return dc.replace(s, homed=True)
         try:
             w = time.perf_counter()
             motion = self.mm.home(s.end, None)
@@ -301,31 +309,48 @@ class PlannerSystem(LeafSystem):
             layout = self._loose_layout(self._truth(context), (), base)
             s = dc.replace(s, layout=layout, perception_s=s.perception_s + time.perf_counter() - w)
             return self._go(s, "PLAN", t, f"{len(layout.blocks)} blocks from the plant")
-        # Depth: overview pose (a verified joint move), still, capture, detections.
-        if s.capture_serial == 0 and s.emitted == 0:
+        # Depth: overview pose, then a close-up above every block seen (survey_blocks' sequence),
+        # each reached by a verified joint move, captured once the arm has stopped.
+        if s.survey is None:
             from soma_drake.perception.views import overview_pose
+            s = dc.replace(s, survey=(("overview", overview_pose()),), survey_phase="move")
+        if s.survey_phase == "move":
+            name, X_TC = s.survey[0]
             w = time.perf_counter()
-            q = survey_joints(self.mm, RigidTransform(overview_pose()), self._X_GC, s.end.q)
-            motion = self.mm.joint_move(q, s.end, kind="survey", label="survey overview")
-            s = dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w)
-            return self._hand_over(s, [motion], self._truth(context))
-        if s.capture_serial == 0:
-            if self._controller_idle(context, s):
-                return dc.replace(s, capture_serial=1, wait_until=t)
+            q = survey_joints(self.mm, RigidTransform(np.asarray(X_TC, float)), self._X_GC, s.end.q)
+            motion = self.mm.joint_move(q, s.end, kind="survey", label=f"survey {name}")
+            s = dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w, survey_phase="still")
+            return self._hand_over(s, [motion], {})
+        if s.survey_phase == "still":
+            if not self._controller_idle(context, s):
+                return s
+            name = s.survey[0][0]
+            fresh = name == "overview" or s.survey_fresh
+            request = CaptureRequest(s.capture.serial + 1, fresh, tuple(self.pieces.names), name)
+            return dc.replace(s, capture=request, survey_phase="wait", wait_until=t, survey_fresh=False)
+        # wait for the detections of this capture
+        if self.GetInputPort("capture_done").Eval(context) != s.capture.serial:
+            if t - s.wait_until > self._detection_timeout:
+                raise PlanningError(f"survey: no detections {self._detection_timeout:.1f} s after capture "
+                                    f"{s.capture.name!r}")
             return s
         det: Detections = self.GetInputPort("detections").Eval(context)
-        got = self.GetInputPort("capture_done").Eval(context)
-        if got != s.capture_serial:
-            if t - s.wait_until > self._detection_timeout:
-                raise PlanningError(f"survey: no detections {self._detection_timeout:.1f} s after the capture")
-            return s
+        s = dc.replace(s, perception_s=s.perception_s + det.time_s)
+        rest = s.survey[1:]
+        if s.capture.name == "overview" and self._closeups:
+            from soma_drake.perception.views import closeup_poses
+            rest = tuple(closeup_poses(det, height=self._closeup_height, side_views_for_ambiguous=False))
+            s = dc.replace(s, survey_fresh=True)
+        if rest:
+            return dc.replace(s, survey=rest, survey_phase="move")
         missing = sorted(set(self.pieces.names) - {b.piece for b in det.blocks})
         if missing:
-            raise PlanningError(f"survey: blocks {', '.join(missing)} not detected from the overview")
+            raise PlanningError(f"survey: blocks {', '.join(missing)} not detected "
+                                f"({'; '.join(i.message for i in det.issues) or 'no issue reported'})")
         layout = Layout(tuple(b.block_pose() for b in det.blocks), base.target_x, base.target_y, base.target_yaw,
                         base.unit)
-        s = dc.replace(s, layout=layout, detections_seen=s.capture_serial, perception_s=s.perception_s + det.time_s)
-        return self._go(s, "PLAN", t, f"{len(layout.blocks)} blocks detected ({det.time_s * 1e3:.0f} ms)")
+        s = dc.replace(s, layout=layout, survey_phase="done", detections=det)
+        return self._go(s, "PLAN", t, f"{len(layout.blocks)} blocks detected in {s.capture.serial} views")
 
     # ---- EXECUTE ------------------------------------------------------------------------
     def _execute(self, context, s: _State, t: float) -> _State:
@@ -389,7 +414,10 @@ class PlannerSystem(LeafSystem):
                               position_tolerance=self._tol[0], angle_tolerance=self._tol[1])
         s = dc.replace(s, perception_s=s.perception_s + time.perf_counter() - w)
         placed = s.placed + ((move.piece,) if move.kind == "place" and move.piece not in s.placed else ())
-        s = dc.replace(s, current=None, placed=placed)
+        layout = s.layout
+        if move.release_pose is not None and layout is not None and chk.ok:  # put down on a table spot
+            layout = layout.with_block(move.release_pose)
+        s = dc.replace(s, current=None, placed=placed, layout=layout)
         if chk.ok:
             return self._go(s, "EXECUTE", t, f"{move.piece} within {1e3 * chk.position_error:.2f} mm / "
                                              f"{math.degrees(chk.angle_error):.2f} deg")

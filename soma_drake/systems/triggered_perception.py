@@ -1,0 +1,95 @@
+"""TriggeredPerception: PerceptionSystem that captures only when the planner asks.
+
+`PerceptionSystem` renders and detects at every period; in the closed loop the wrist camera
+is worth reading only when the arm stands still at a survey pose, and a render plus a
+detection cost far more wall time than a simulation step. This subclass keeps its
+detector, ports and output, and adds:
+
+  * input `capture` (CaptureRequest): a new `serial` asks for one capture at the next
+    update; `fresh` starts a new set of views (else the view joins the ones kept, up to
+    `max_views`, and all are fused); `expected` names the pieces that should be seen;
+  * input `label_image` (optional): the robot's own pixels (`robot_labels`, the body
+    indices the renderer labels them with) are dropped from the depth image, as a robot
+    self-filter does from its model;
+  * output `capture_done` (int): the serial of the last capture processed, so the planner
+    knows the `detections` output answers its request.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import logging
+from typing import Sequence
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.sensors import ImageLabel16I
+
+from soma_drake.perception.camera import View
+from soma_drake.perception.system import PerceptionSystem
+from soma_drake.systems.controller import _Immutable
+
+log = logging.getLogger(__name__)
+
+
+@dc.dataclass(frozen=True)
+class CaptureRequest(_Immutable):
+    """A request for one wrist-camera capture (the planner's `capture` output)."""
+
+    serial: int = 0
+    fresh: bool = True
+    expected: tuple = ()  # pieces that should be in the fused views ('' none)
+    name: str = ""
+
+
+class TriggeredPerception(PerceptionSystem):
+    """Depth detection of the loose blocks on request (see the module docstring)."""
+
+    def __init__(self, intrinsics, *, robot_labels: Sequence[int] = (), period: float = 0.02, **kwargs):
+        super().__init__(intrinsics, period=period, **kwargs)
+        self._robot_labels = np.asarray(sorted(int(v) for v in robot_labels), dtype=np.int64)
+        self._label = self.DeclareAbstractInputPort("label_image", AbstractValue.Make(ImageLabel16I()))
+        self._request = self.DeclareAbstractInputPort("capture", AbstractValue.Make(CaptureRequest()))
+        self._done = self.DeclareAbstractState(AbstractValue.Make(0))
+        self.DeclareAbstractOutputPort("capture_done", lambda: AbstractValue.Make(0),
+                                       lambda context, output: output.set_value(
+                                           context.get_abstract_state(self._done).get_value()),
+                                       prerequisites_of_calc={self.all_state_ticket()})
+
+    def _capture(self, context, state):
+        if not self._request.HasValue(context):
+            return
+        request = self._request.Eval(context)
+        if request.serial == context.get_abstract_state(self._done).get_value():
+            return
+        state.get_mutable_abstract_state(self._done).set_value(request.serial)
+        if not self._depth.HasValue(context) or not self._pose.HasValue(context):
+            log.warning("perception: capture %d asked for, but no depth image or camera pose is connected",
+                        request.serial)
+            return
+        img = self._depth.Eval(context)
+        if img.width() != self._intrinsics.width or img.height() != self._intrinsics.height:
+            log.warning("perception: depth image is %dx%d, intrinsics say %dx%d; skipped",
+                        img.width(), img.height(), self._intrinsics.width, self._intrinsics.height)
+            return
+        depth = np.array(img.data, dtype=np.float32)[:, :, 0]
+        depth[~np.isfinite(depth)] = 0.0
+        if len(self._robot_labels) and self._label.HasValue(context):
+            labels = self._label.Eval(context)
+            if labels.width() == img.width() and labels.height() == img.height():
+                depth[np.isin(np.array(labels.data)[:, :, 0], self._robot_labels)] = 0.0
+        rgb = None
+        if self._rgb.HasValue(context):
+            c = self._rgb.Eval(context)
+            if c.width() == img.width() and c.height() == img.height():
+                rgb = np.array(c.data)[:, :, :3]
+        X_TC = self._X_TW @ self._pose.Eval(context).GetAsMatrix4()
+        view = View(self._intrinsics, X_TC, depth=depth, rgb=rgb,
+                    name=request.name or f"t={context.get_time():.2f}")
+        views, _ = context.get_abstract_state(self._state).get_value()
+        views = (view,) if request.fresh else (views + (view,))[-self._max_views:]
+        detections = self._detector.detect(list(views), expected=request.expected or None)
+        state.get_mutable_abstract_state(self._state).set_value((views, detections))
+
+
+__all__ = ["CaptureRequest", "TriggeredPerception"]

@@ -124,6 +124,7 @@ def run_closed_loop(scenario, out: Path, *, perception: str = "ground_truth", st
     played everything (at most `max_time` s simulated), and writes the outputs into `out`.
     `on_built(loop)` may change the loop's context before it runs (fault injection in
     tests). Returns a `sim.SimRun`."""
+    from soma_drake.core.partial_build import equivalent_pose
     from soma_drake.report import MeshcatReplay, Progress, planned_poses_from_moves, write_run
     from soma_drake.sim import SimRun
     from soma_drake.station.sim_station import station_plant
@@ -185,8 +186,19 @@ def run_closed_loop(scenario, out: Path, *, perception: str = "ground_truth", st
         "timed_out": finished_at is None,
     })
     planned = planned_poses_from_moves(made if made else (ps.plan.moves if ps.plan else ()))
+    # A symmetric block's detected label may differ from the plant's by a symmetry: the same
+    # place, so the planned pose is compared in the body-frame convention of the final one.
+    plant = station_plant(loop.station)
+    pc = plant.GetMyContextFromRoot(root)
+    pieces = scenario.piece_set()
+    for model, X_plan in list(planned.items()):
+        piece = model.removeprefix("block_")
+        if piece in pieces and plant.HasModelInstanceNamed(model):
+            from soma_drake.models.blocks import block_body
+            X_final = block_body(plant, plant.GetModelInstanceByName(model)).EvalPoseInWorld(pc).GetAsMatrix4()
+            planned[model] = equivalent_pose(pieces[piece], X_final, X_plan, scenario.unit)
     report, paths = write_run(
-        out, controller=loop.controller, root_context=root, plant=station_plant(loop.station), planned=planned,
+        out, controller=loop.controller, root_context=root, plant=plant, planned=planned,
         wall_time_s=time.perf_counter() - wall0, planning_time_ms=1e3 * ps.planning_s,
         min_clearance_m=None if ps.min_clearance == float("inf") else ps.min_clearance,
         pieces=scenario.piece_set(), unit=scenario.unit, replay=recorder, extra=info,

@@ -191,3 +191,30 @@ def test_a_plan_with_a_preposition_and_a_regrasp_is_finished_from_any_of_its_bui
         check_plan(whole)
         if n < len(plan.moves) and plan.moves[n].release_pose is not None:
             table = table.with_block(plan.moves[n].release_pose)
+
+
+@pytest.mark.parametrize("piece, count", [("V", 2), ("L", 1), ("T", 2), ("Z", 2), ("A", 2), ("B", 2), ("P", 3)])
+def test_a_symmetric_block_turned_onto_itself_is_in_its_place(piece, count):
+    """The piece's symmetries (counted independently: rotations mapping its cells onto
+    themselves): a block at X and at X @ S fills the same cubes, and checks as placed."""
+    from soma_drake.core.partial_build import _symmetries, equivalent_pose
+    from soma_drake.core.rotations import ROTATIONS
+
+    p = SOMA[piece]
+    cells = {tuple(c) for c in p.cells_array.tolist()}
+    n = 0
+    for R in ROTATIONS:
+        rc = np.asarray(p.cells_array) @ np.asarray(R).T
+        n += {tuple(c) for c in (rc - rc.min(axis=0) + p.cells_array.min(axis=0)).tolist()} == cells
+    syms = _symmetries(p, UNIT)
+    assert len(syms) == n == count
+    X = block_pose(p, 7, 0.3, -0.1, 0.4, UNIT)
+    for S in syms:
+        Y = X @ S
+        A = np.sort(np.round(cell_centres(p, X, UNIT), 9), axis=0)
+        B = np.sort(np.round(cell_centres(p, Y, UNIT), 9), axis=0)
+        np.testing.assert_allclose(A, B, atol=1e-9)
+        assert check_placement(p, X, Y, unit=UNIT).ok
+        np.testing.assert_allclose(equivalent_pose(p, X, Y, UNIT), X, atol=1e-9)
+    if count > 1:  # by name only, the poses are compared as they are: half a turn off
+        assert not check_placement(piece, X, X @ syms[1]).ok

@@ -14,6 +14,7 @@ table, a re-grasp via a free table spot where no direct move is free).
 
 from __future__ import annotations
 
+import functools
 import heapq
 import itertools
 import math
@@ -65,12 +66,49 @@ def pose_error(X_planned: np.ndarray, X_actual: np.ndarray, p_BC: np.ndarray | N
     return float(np.linalg.norm(dp)), angle
 
 
-def check_placement(piece: str, X_planned: np.ndarray, X_actual: np.ndarray, p_BC: np.ndarray | None = None, *,
-                    position_tolerance: float = POSITION_TOLERANCE,
+@functools.lru_cache(maxsize=256)
+def _symmetries(piece, unit: float) -> tuple[np.ndarray, ...]:
+    """The piece's symmetries as body-frame transforms S (4x4): a block at X and at X @ S
+    fills the same space (the identity first; a V or a T has two, an L one)."""
+    from soma_drake.core.rotations import ROTATIONS
+
+    cells = np.asarray(piece.cells_array, dtype=np.int64)
+    lo = cells.min(axis=0)
+    base = sorted(map(tuple, (cells - lo).tolist()))
+    out = []
+    for R in ROTATIONS:
+        R = np.asarray(R, dtype=np.int64)
+        rc = cells @ R.T
+        m = rc.min(axis=0)
+        if sorted(map(tuple, (rc - m).tolist())) != base:
+            continue
+        S = np.eye(4)
+        S[:3, :3] = R
+        S[:3, 3] = (lo - m + 0.5 * (np.ones(3) - R @ np.ones(3))) * unit
+        out.append(S)
+    out.sort(key=lambda S: -np.trace(S[:3, :3]))  # the identity first
+    return tuple(out)
+
+
+def equivalent_pose(piece, X_ref: np.ndarray, X: np.ndarray, unit: float) -> np.ndarray:
+    """X @ S for the symmetry S of `piece` that brings X's rotation nearest X_ref's: the same
+    block in the same place, in the body-frame convention nearest X_ref (a symmetric piece's
+    detected label may differ from the plant's by a symmetry)."""
+    X = np.asarray(X, dtype=float)
+    R_ref = np.asarray(X_ref, dtype=float)[:3, :3]
+    return max((X @ S for S in _symmetries(piece, unit)), key=lambda Y: float(np.trace(R_ref.T @ Y[:3, :3])))
+
+
+def check_placement(piece, X_planned: np.ndarray, X_actual: np.ndarray, p_BC: np.ndarray | None = None, *,
+                    unit: float | None = None, position_tolerance: float = POSITION_TOLERANCE,
                     angle_tolerance: float = ANGLE_TOLERANCE) -> PlacementCheck:
-    """The error of one placed block against its planned pose."""
+    """The error of one placed block against its planned pose. With `piece` a Piece and
+    `unit` given, up to the piece's symmetries (`equivalent_pose`); with a name, as the poses are."""
+    name = piece if isinstance(piece, str) else piece.name
+    if not isinstance(piece, str) and unit is not None:
+        X_actual = equivalent_pose(piece, X_planned, X_actual, unit)
     d, a = pose_error(X_planned, X_actual, p_BC)
-    return PlacementCheck(piece, d, a, position_tolerance, angle_tolerance)
+    return PlacementCheck(name, d, a, position_tolerance, angle_tolerance)
 
 
 def planned_placements(plan: AssemblyPlan) -> dict[str, Move]:
@@ -103,13 +141,16 @@ def _rz(yaw: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def replace_move(move: Move, X_TB_now: np.ndarray, *, max_tilt: float = math.radians(10.0)) -> Move:
+def replace_move(move: Move, X_TB_now: np.ndarray, *, max_tilt: float = math.radians(10.0), piece=None,
+                 unit: float | None = None) -> Move:
     """A move taking a misplaced block out of the build where it lies now (X_TB_now) and
     putting it back where `move` (its "place" move) put it, with the grasp it was released
     with: pickup frame = the release frame moved by the block's displacement (its yaw and
     position; the pickup stays vertical), pickup tilt = release tilt. PlanningError when
     that grasp cannot be taken vertically (a lateral 1-DOF release turns the wrist) or the
-    block lies tilted by more than `max_tilt` (it is no longer flat on its support)."""
+    block lies tilted by more than `max_tilt` (it is no longer flat on its support). Given
+    the block's `piece` and `unit`, X_TB_now is first taken to the plan's body-frame
+    convention (`equivalent_pose`: a symmetric block looks the same turned)."""
     if move.kind != "place":
         raise PlanningError(f"re-place {move.piece}: needs its 'place' move, got a {move.kind!r} move")
     X_rel = np.asarray(move.release_X_TG, dtype=float)
@@ -118,6 +159,8 @@ def replace_move(move: Move, X_TB_now: np.ndarray, *, max_tilt: float = math.rad
                             "cannot be taken again from above")
     X_now = np.asarray(X_TB_now, dtype=float)
     X_plan = np.asarray(move.release_X_TB, dtype=float)
+    if piece is not None and unit is not None:  # in the plan's body-frame convention
+        X_now = equivalent_pose(piece, X_plan, X_now, unit)
     R_delta = X_now[:3, :3] @ X_plan[:3, :3].T  # in T: planned -> actual
     tilt = math.acos(max(-1.0, min(1.0, float(R_delta[2, 2]))))
     if tilt > max_tilt:
@@ -253,12 +296,13 @@ def replan_from_partial(plan: AssemblyPlan, placed_now: Mapping[str, np.ndarray]
     lies (`replace_move`) unless a placed block rests on it (PlanningError: it cannot be
     taken out); the pieces on the table are planned from there (`plan_rest`)."""
     place = planned_placements(plan)
+    pieces, unit = plan.shape.pieces, plan.layout.unit
     checks = []
     for piece, X in placed_now.items():
         if piece not in place:
             raise PlanningError(f"partial build: block {piece} is in the build but the plan does not place it")
-        checks.append(check_placement(piece, place[piece].release_X_TB, X, None if centres is None
-                                      else centres.get(piece), position_tolerance=position_tolerance,
+        checks.append(check_placement(pieces[piece], place[piece].release_X_TB, X, None if centres is None
+                                      else centres.get(piece), unit=unit, position_tolerance=position_tolerance,
                                       angle_tolerance=angle_tolerance))
     bad = [c.piece for c in checks if not c.ok]
     cells = {p: place[p].cells for p in placed_now}
@@ -268,7 +312,7 @@ def replan_from_partial(plan: AssemblyPlan, placed_now: Mapping[str, np.ndarray]
             what = next(c for c in checks if c.piece == p).describe()
             raise PlanningError(f"partial build: misplaced block {what}, carries {', '.join(blocked)}; "
                                 "it cannot be taken out")
-    replace = tuple(replace_move(place[p], placed_now[p]) for p in bad)
+    replace = tuple(replace_move(place[p], placed_now[p], piece=pieces[p], unit=unit) for p in bad)
     rest = plan_rest(plan, tuple(placed_now), layout, weights=weights, reach=reach)
     kept = tuple(c.piece for c in checks if c.ok)
     return Recovery(kept, tuple(bad), tuple(checks), replace + rest)

@@ -350,6 +350,11 @@ class PlannerSystem(LeafSystem):
         layout = Layout(tuple(b.block_pose() for b in det.blocks), base.target_x, base.target_y, base.target_yaw,
                         base.unit)
         s = dc.replace(s, layout=layout, survey_phase="done", detections=det)
+        # Back to the initial joints, where the moves' transits are made from (a transit straight
+        # from a camera pose can fold the wrist into the forearm); it plays while the plan is made.
+        w = time.perf_counter()
+        motion = self.mm.joint_move(self.mm.q_home, s.end, kind="survey", label="survey done")
+        s = self._hand_over(dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w), [motion], self._scene(context, s))
         return self._go(s, "PLAN", t, f"{len(layout.blocks)} blocks detected in {s.capture.serial} views")
 
     # ---- EXECUTE ------------------------------------------------------------------------
@@ -374,7 +379,7 @@ class PlannerSystem(LeafSystem):
         X_now = scene.get(move.piece)
         X_exp = self._pickup_X_TB(move)
         if X_now is not None:
-            chk = check_placement(move.piece, X_exp, X_now, self._centres[move.piece],
+            chk = check_placement(self.pieces[move.piece], X_exp, X_now, self._centres[move.piece], unit=self.unit,
                                   position_tolerance=self._pickup_tol[0], angle_tolerance=self._pickup_tol[1])
             if not chk.ok:
                 return self._go(s, "RECOVER", t, f"before move {len(s.made) + 1}: {chk.describe().replace('planned', 'expected')}",
@@ -390,7 +395,7 @@ class PlannerSystem(LeafSystem):
         """The first placed block off its planned pose by more than the tolerance, or None."""
         place = planned_placements(s.plan)
         for p in s.placed:
-            chk = check_placement(p, place[p].release_X_TB, scene[p], self._centres[p],
+            chk = check_placement(self.pieces[p], place[p].release_X_TB, scene[p], self._centres[p], unit=self.unit,
                                   position_tolerance=self._tol[0], angle_tolerance=self._tol[1])
             if not chk.ok:
                 return chk
@@ -410,7 +415,7 @@ class PlannerSystem(LeafSystem):
         move = s.current
         w = time.perf_counter()
         X = self._truth(context)[move.piece]
-        chk = check_placement(move.piece, move.release_X_TB, X, self._centres[move.piece],
+        chk = check_placement(self.pieces[move.piece], move.release_X_TB, X, self._centres[move.piece], unit=self.unit,
                               position_tolerance=self._tol[0], angle_tolerance=self._tol[1])
         s = dc.replace(s, perception_s=s.perception_s + time.perf_counter() - w)
         placed = s.placed + ((move.piece,) if move.kind == "place" and move.piece not in s.placed else ())

@@ -1,0 +1,139 @@
+"""The closed loop (soma_drake/closed_loop.py): its Diagram, a short run with ground truth and
+with wrist depth, and a block moved after its placement that the loop finds and puts back.
+
+Two blocks into a small target (an L and a V standing on it, as tests/test_sim.py's open loop).
+Everything runs for real: the PlannerSystem plans, times and collision-checks each move inside
+the simulation, the MotionController plays it into the physics station, and the judgement at
+the end is read from the plant, independently of the planner's own checks."""
+
+import dataclasses as dc
+import json
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform
+
+from soma_drake.closed_loop import make_closed_loop, run_closed_loop
+from soma_drake.core.partial_build import check_placement
+from soma_drake.core.pieces import SOMA
+from soma_drake.core.poses import cell_centres
+from soma_drake.errors import ConfigError
+from soma_drake.models.blocks import block_body
+from soma_drake.sim import main
+from soma_drake.station.scenario import load_scenario
+from soma_drake.station.sim_station import station_plant
+
+TARGET = "; name: vl\n###\n###\n\n#..\n...\n"  # an L and a V, the V standing on the L
+
+
+@pytest.fixture(scope="module")
+def vl(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("vl")
+    pieces = folder / "vl_pieces.json"
+    pieces.write_text(json.dumps({"name": "vl", "pieces": [
+        {"name": n, "cells": [list(c) for c in SOMA[n].cells], "color": list(SOMA[n].color)[:3]}
+        for n in ("V", "L")]}))
+    target = folder / "vl.txt"
+    target.write_text(TARGET)
+    text = "{pieces: %s, target_shape: %s, random_seed: 3}" % (pieces, target)
+    return load_scenario(None, "default", text), text
+
+
+def _final(loop, root):
+    plant = station_plant(loop.station)
+    pc = plant.GetMyContextFromRoot(root)
+    return {p: block_body(plant, plant.GetModelInstanceByName(f"block_{p}")).EvalPoseInWorld(pc).GetAsMatrix4()
+            for p in ("V", "L")}
+
+
+def _check_built(report, unit):
+    """Independently of the planner: the plant's final cubes form the target (the L flat on the
+    table, one cube of the V on it) and every block is within 2 mm / 2 deg of its planned pose."""
+    final = {b["piece"]: np.array(b["X_WB"]) for b in report["final_blocks"]}
+    top = {p: cell_centres(SOMA[p], X, unit)[:, 2].max() for p, X in final.items()}
+    assert top["L"] == pytest.approx(0.5 * unit, abs=2e-3)
+    assert top["V"] == pytest.approx(1.5 * unit, abs=2e-3)
+    assert {b["piece"] for b in report["per_block"]} == {"V", "L"}
+    for b in report["per_block"]:
+        assert b["position_error_mm"] < 2.0 and b["angle_error_deg"] < 2.0, b
+
+
+def test_the_loop_is_one_diagram_with_named_systems_and_ports(vl):
+    scenario, _ = vl
+    loop = make_closed_loop(scenario, "ground_truth")
+    names = {loop.diagram.GetSubsystemByName(n).get_name() for n in ("station", "controller", "planner")}
+    assert names == {"station", "controller", "planner"}
+    outputs = {loop.diagram.get_output_port(i).get_name() for i in range(loop.diagram.num_output_ports())}
+    assert {"planner.status", "planner.move", "controller.status"} <= outputs
+    assert loop.diagram.num_input_ports() == 0  # closed: nothing comes from outside
+    depth = make_closed_loop(scenario, "depth")
+    assert depth.diagram.GetSubsystemByName("perception").get_name() == "perception"
+    with pytest.raises(ConfigError, match="perception 'lidar'"):
+        make_closed_loop(scenario, "lidar")
+
+
+@pytest.mark.slow
+def test_two_blocks_closed_loop_with_wrist_depth(vl, tmp_path):
+    """The loose blocks come from the wrist camera's depth images: an overview and a close-up of
+    each block, each taken after a verified joint move to its pose (no teleporting)."""
+    scenario, _ = vl
+    run = run_closed_loop(scenario, tmp_path, perception="depth", replay=False)
+    r = run.report
+    assert run.success and r["planner_state"] == "DONE", r["state_timeline"]
+    _check_built(r, scenario.unit)
+    assert r["time_split"]["total"]["survey_s"] > 1.0  # the arm went to the survey poses and back
+    plan_note = next(e["note"] for e in r["state_timeline"] if e["state"] == "PLAN")
+    assert "detected in 3 views" in plan_note  # overview + a close-up of each of the two blocks
+    assert r["perception_time_s"] > 0
+
+
+@pytest.mark.slow
+def test_a_block_moved_after_its_placement_is_found_and_put_back(vl):
+    """The L is pushed 6.7 mm (6.6 mm at its centre) across the table right after its placement was confirmed (its
+    pose set in the plant's context): the look before the next move finds it, RECOVER keeps the
+    plan's solution, takes the L out and re-places it, then the V goes on top."""
+    scenario, _ = vl
+    loop = make_closed_loop(scenario, "ground_truth")
+    sim, root = loop.simulator, loop.simulator.get_mutable_context()
+    sim.Initialize()
+    plant = station_plant(loop.station)
+    moved_at = None
+    while root.get_time() < 40.0:
+        sim.AdvanceTo(root.get_time() + 0.02)
+        st = loop.status(root)
+        if moved_at is None and st.blocks_placed == 1:
+            pc = plant.GetMyMutableContextFromRoot(root)
+            body = block_body(plant, plant.GetModelInstanceByName("block_L"))
+            X = body.EvalPoseInWorld(pc)
+            plant.SetFreeBodyPose(pc, body, RigidTransform(X.rotation(), X.translation() + [0.006, -0.003, 0.0]))
+            moved_at = root.get_time()
+        if st.finished and loop.controller.status(root).done:
+            break
+    sim.AdvanceTo(root.get_time() + 0.5)
+    state = loop.planner_state(root)
+    assert moved_at is not None and state.mode == "DONE", state.timeline
+    assert len(state.recoveries) == 1
+    rec = state.recoveries[0]
+    assert rec["t"] > moved_at and rec["replaced"] == ["L"] and rec["detected"].startswith("L 6.")
+    assert [m.piece for m in state.made] == ["L", "L", "V"]
+    # Read from the plant: both blocks where the plan put them.
+    final = _final(loop, root)
+    place = {m.piece: m.release_X_TB for m in state.made if m.kind == "place"}
+    for p in ("V", "L"):
+        assert check_placement(SOMA[p], place[p], final[p], unit=scenario.unit).ok, p
+
+
+@pytest.mark.slow
+def test_sim_command_runs_the_closed_loop_with_ground_truth(vl, tmp_path, capsys):
+    scenario, text = vl
+    code = main(["--scenario_text", text, "--perception", "ground_truth", "--out", str(tmp_path), "--no-replay"])
+    out = capsys.readouterr().out
+    assert code == 0 and "success: vl" in out, out
+    r = json.loads((tmp_path / "report.json").read_text())
+    assert r["perception"] == "ground_truth" and r["success"] and r["planner_state"] == "DONE"
+    assert not r["recoveries"] and not r["timed_out"]
+    _check_built(r, scenario.unit)
+    states = [e["state"] for e in r["state_timeline"]]
+    assert states[:3] == ["SURVEY_BLOCKS", "PLAN", "EXECUTE"] and states[-1] == "DONE"
+    assert states.count("VERIFY") == 2
+    assert r["min_clearance_m"] > 0 and r["simulated_assembly_time_s"] > 0

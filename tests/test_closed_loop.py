@@ -87,35 +87,52 @@ def test_two_blocks_closed_loop_with_wrist_depth(vl, tmp_path):
     assert r["perception_time_s"] > 0
 
 
+def _push(plant, root, piece, dp):
+    """Sets the block's pose in the plant's context: moved by dp (m, in W), as a knock would."""
+    pc = plant.GetMyMutableContextFromRoot(root)
+    body = block_body(plant, plant.GetModelInstanceByName(f"block_{piece}"))
+    X = body.EvalPoseInWorld(pc)
+    plant.SetFreeBodyPose(pc, body, RigidTransform(X.rotation(), X.translation() + np.asarray(dp)))
+
+
 @pytest.mark.slow
-def test_a_block_moved_after_its_placement_is_found_and_put_back(vl):
-    """The L is pushed 6.7 mm (6.6 mm at its centre) across the table right after its placement was confirmed (its
-    pose set in the plant's context): the look before the next move finds it, RECOVER keeps the
-    plan's solution, takes the L out and re-places it, then the V goes on top."""
+def test_blocks_moved_before_their_pickup_and_after_their_placement_are_found_and_put_back(vl):
+    """Two faults, set in the plant's context while the arm works:
+    1. the V is pushed 12 mm along the table while the L is being placed: the look before its
+       pickup finds it, and its move is re-planned from where it lies now;
+    2. the L is pushed 6.7 mm across the table right after its placement was confirmed, while
+       the V is carried next to it: the look at the build finds it, the V (placed after it, its
+       cubes beside and over the L's) is taken out onto a free table spot, the L re-placed,
+       the V put back."""
     scenario, _ = vl
     loop = make_closed_loop(scenario, "ground_truth")
     sim, root = loop.simulator, loop.simulator.get_mutable_context()
     sim.Initialize()
     plant = station_plant(loop.station)
-    moved_at = None
-    while root.get_time() < 40.0:
+    nudged_at = moved_at = None
+    while root.get_time() < 60.0:
         sim.AdvanceTo(root.get_time() + 0.02)
-        st = loop.status(root)
-        if moved_at is None and st.blocks_placed == 1:
-            pc = plant.GetMyMutableContextFromRoot(root)
-            body = block_body(plant, plant.GetModelInstanceByName("block_L"))
-            X = body.EvalPoseInWorld(pc)
-            plant.SetFreeBodyPose(pc, body, RigidTransform(X.rotation(), X.translation() + [0.006, -0.003, 0.0]))
+        st, ps = loop.status(root), loop.planner_state(root)
+        if nudged_at is None and len(ps.made) == 1 and root.get_time() > 1.0:
+            _push(plant, root, "V", [-0.012, 0.0, 0.0])
+            nudged_at = root.get_time()
+        if moved_at is None and st.blocks_placed == 1 and len(ps.recoveries) == 1 and len(ps.made) == 2:
+            _push(plant, root, "L", [0.006, -0.003, 0.0])
             moved_at = root.get_time()
         if st.finished and loop.controller.status(root).done:
             break
     sim.AdvanceTo(root.get_time() + 0.5)
     state = loop.planner_state(root)
-    assert moved_at is not None and state.mode == "DONE", state.timeline
-    assert len(state.recoveries) == 1
-    rec = state.recoveries[0]
-    assert rec["t"] > moved_at and rec["replaced"] == ["L"] and rec["detected"].startswith("L 6.")
-    assert [m.piece for m in state.made] == ["L", "L", "V"]
+    assert nudged_at is not None and moved_at is not None and state.mode == "DONE", state.timeline
+    assert len(state.recoveries) == 2, state.recoveries
+    first, second = state.recoveries
+    assert first["t"] > nudged_at and first["detected"].startswith("V 12.") and not first["replaced"]
+    assert second["t"] > moved_at and second["detected"].startswith("L 6.")
+    assert second["replaced"] == ["L"] and second["taken_out"] == ["V"]
+    assert [(m.kind, m.piece) for m in state.made] == [("place", "L"), ("place", "V"), ("preposition", "V"),
+                                                        ("place", "L"), ("place", "V")]
+    # The V was picked where it lay after the push.
+    assert state.made[1].pickup_X_TG[0, 3] == pytest.approx(state.plan.moves[1].pickup_X_TG[0, 3] - 0.012, abs=1e-3)
     # Read from the plant: both blocks where the plan put them.
     final = _final(loop, root)
     place = {m.piece: m.release_X_TB for m in state.made if m.kind == "place"}

@@ -108,17 +108,51 @@ def test_misplaced_block_is_replaced_with_its_release_grasp(cube_plan):
     assert {m.piece for m in rec.moves[1:]} == set(plan.sequence[k:])
 
 
-def test_a_misplaced_block_under_another_cannot_be_taken_out(cube_plan):
+def test_blocks_placed_after_a_misplaced_one_are_taken_out_then_it_is_replaced(cube_plan):
+    """The first misplaced block in placement order is re-placed; every block placed after it
+    (those resting on it among them) is first taken out, last placed first, onto a free spot."""
+    from soma_drake.core.grippers import gripper_config
+    from soma_drake.core.layout import validate_scene
+
     plan = cube_plan
     place = planned_placements(plan)
     cells = {p: place[p].cells for p in plan.sequence}
-    carrier = next(p for p in plan.sequence if resting_on(cells, p))
-    above = resting_on(cells, carrier)
-    placed = plan.sequence[:max(plan.sequence.index(q) for q in above | {carrier}) + 1]
+    placed = plan.sequence[:4]
+    in_build = {p: cells[p] for p in placed}
+    carrier = next(p for p in placed if resting_on(in_build, p))
+    above = resting_on(in_build, carrier)
     now = {p: place[p].release_X_TB.copy() for p in placed}
     now[carrier][:3, 3] += [0.005, 0, 0]
-    with pytest.raises(PlanningError, match=f"misplaced block {carrier}.*carries"):
-        replan_from_partial(plan, now, _loose(plan, placed))
+    loose = _loose(plan, placed)
+    rec = replan_from_partial(plan, now, loose)
+    after = placed[placed.index(carrier) + 1:]
+    assert above <= set(after)
+    assert rec.taken_out == after[::-1] and rec.replaced == (carrier,)
+    assert set(rec.kept) == set(placed) - set(after) - {carrier}
+    f = gripper_config("2dof").finger_offset
+    outs = rec.moves[:len(after)]
+    assert [m.kind for m in outs] == ["preposition"] * len(after)
+    spots = []
+    for m in outs:
+        np.testing.assert_allclose(_X_TB(m, f), now[m.piece], atol=1e-9)  # picked where it lies in the build
+        assert abs(m.pickup_X_TG[2, 2] - 1.0) < 1e-12 and abs(m.release_X_TG[2, 2] - 1.0) < 1e-12
+        c, s_ = math.cos(m.release_tilt), math.sin(m.release_tilt)
+        X_GP = np.array([[c, 0, s_, f], [0, 1, 0, 0], [-s_, 0, c, 0], [0, 0, 0, 1.0]])
+        np.testing.assert_allclose(m.release_X_TG @ X_GP @ m.X_PB, m.release_X_TB, atol=1e-9)
+        z = cell_centres(SOMA[m.piece], m.release_X_TB, UNIT)[:, 2]
+        assert z.min() == pytest.approx(UNIT / 2)  # on the table
+        spots.append(m.release_pose)
+    # The spots are free: the table with them is a valid scene (no overlaps, stable).
+    validate_scene(Layout(loose.blocks + tuple(spots), loose.target_x, loose.target_y, loose.target_yaw, UNIT), SOMA)
+    replace = rec.moves[len(after)]
+    assert replace.piece == carrier and replace.kind == "place"
+    np.testing.assert_allclose(replace.release_X_TB, place[carrier].release_X_TB)
+    # Each taken-out block is then placed from its spot.
+    for m in outs:
+        nxt = next(n for n in rec.moves[len(after) + 1:] if n.piece == m.piece)
+        assert nxt.kind in ("place", "regrasp")
+        np.testing.assert_allclose(_X_TB(nxt, f), m.release_X_TB, atol=1e-9)
+    assert {m.piece for m in rec.moves if m.kind == "place"} == set(plan.sequence) - set(rec.kept)
 
 
 def test_resting_on_is_transitive():

@@ -271,30 +271,81 @@ def _moves(ctx, placements, steps, make_move):
 
 @dataclass(frozen=True)
 class Recovery:
-    """What `replan_from_partial` decided: the pieces kept, those taken out and re-placed,
-    and the moves that finish the build (re-placements first)."""
+    """What `replan_from_partial` decided: the pieces kept, those re-placed where they lie,
+    those taken out onto table spots, and the moves that finish the build (take-outs first,
+    then re-placements)."""
 
     kept: tuple[str, ...]
     replaced: tuple[str, ...]
     checks: tuple[PlacementCheck, ...]
     moves: tuple[Move, ...]
+    taken_out: tuple[str, ...] = ()  # onto table spots, planned from there
 
     def describe(self) -> str:
         bad = ", ".join(c.describe() for c in self.checks if not c.ok)
-        return (f"kept {', '.join(self.kept) or 'none'}; re-place {', '.join(self.replaced) or 'none'}"
+        out = f"; take out {', '.join(self.taken_out)}" if self.taken_out else ""
+        return (f"kept {', '.join(self.kept) or 'none'}{out}; re-place {', '.join(self.replaced) or 'none'}"
                 f"{' (' + bad + ')' if bad else ''}; {len(self.moves)} moves to finish")
+
+
+def take_out_move(move: Move, X_TB_now: np.ndarray, spot, piece, unit: float,
+                  gripper: GripperConfig | None = None) -> Move:
+    """A move taking a block out of the build where it lies now (with the grasp it was
+    released with, as `replace_move` picks) and putting it down on the table spot `spot`
+    (a `regrasp.Spot`): a "preposition" move, so the block is then planned from the spot
+    like any loose block. It is put down in its build orientation if that rests stably on
+    the table, else (a 2-DOF gripper) turned in hand by a quarter turn of the fingertips
+    about y_G, within the tilt limit. PlanningError when no such orientation is stable."""
+    from soma_drake.core.poses import block_pose
+
+    pick = replace_move(move, X_TB_now, piece=piece, unit=unit)
+    X_rel0 = np.asarray(move.release_X_TG, float)
+    R_TB0 = np.asarray(move.release_X_TB, float)[:3, :3]
+    turns = [0.0]
+    if gripper is not None and gripper.can_tilt:
+        turns += [d for d in (math.pi / 2, -math.pi / 2) if abs(move.release_tilt + d) <= gripper.tilt_limit + 1e-9]
+    R_G = X_rel0[:3, :3]  # vertical: the put-down keeps the gripper's yaw
+    for d in turns:
+        c, s_ = math.cos(d), math.sin(d)
+        Ry = np.array([[c, 0, s_], [0, 1, 0], [-s_, 0, c]])
+        R = R_G @ Ry @ R_G.T @ R_TB0  # the block turned by d about y_G
+        X = np.eye(4)
+        X[:3, :3] = R
+        bp = table_pose(piece, X, unit)
+        if not piece.is_stable(bp.label):
+            continue
+        X_TB = block_pose(piece, bp.label, spot.x, spot.y, bp.yaw, unit)
+        tilt = float(move.release_tilt + d)
+        c, s_ = math.cos(tilt), math.sin(tilt)
+        X_GP = np.array([[c, 0, s_, gripper.finger_offset if gripper is not None else 0.0], [0, 1, 0, 0],
+                         [-s_, 0, c, 0], [0, 0, 0, 1.0]])
+        if gripper is None:  # no tilt: the block sits in G as it did at the release into the build
+            X_rel = X_TB @ np.linalg.inv(np.linalg.inv(X_rel0) @ np.asarray(move.release_X_TB, float))
+        else:
+            X_rel = X_TB @ np.linalg.inv(X_GP @ np.asarray(move.X_PB, float))
+        pose = BlockPose(move.piece, bp.label, float(spot.x), float(spot.y), float(bp.yaw))
+        return Move(move.piece, "preposition", pick.pickup_X_TG, pick.pickup_tilt, X_rel, tilt, move.width,
+                    move.opening, move.cost, move.X_PB, pick.pickup_pose, bp.label, X_TB, (), pose)
+    raise PlanningError(f"take out {move.piece}: neither its orientation in the build ({move.release_label}) nor a "
+                        "quarter turn of it in hand can rest on the table")
 
 
 def replan_from_partial(plan: AssemblyPlan, placed_now: Mapping[str, np.ndarray], layout: Layout,
                         centres: Mapping[str, np.ndarray] | None = None, *,
                         position_tolerance: float = POSITION_TOLERANCE, angle_tolerance: float = ANGLE_TOLERANCE,
-                        weights: CostWeights = DEFAULT_WEIGHTS, reach: ReachArea = DEFAULT_REACH) -> Recovery:
+                        weights: CostWeights = DEFAULT_WEIGHTS, reach: ReachArea = DEFAULT_REACH,
+                        gripper: GripperConfig | str | None = None) -> Recovery:
     """The rest of `plan` from a partial build: `placed_now` maps each piece in the build
     area to its pose X_TB as seen now, `layout` holds the loose blocks as they lie now,
-    `centres[piece]` the block's centre in its own frame (errors are taken there). Blocks
-    within tolerance of their planned poses are kept; a misplaced one is re-placed where it
-    lies (`replace_move`) unless a placed block rests on it (PlanningError: it cannot be
-    taken out); the pieces on the table are planned from there (`plan_rest`)."""
+    `centres[piece]` the block's centre in its own frame (errors are taken there);
+    `placed_now` lists the pieces in the order they were placed.
+
+    Blocks within tolerance of their planned poses are kept, up to the first misplaced
+    one in placement order: every block placed after it is taken out first, last placed
+    first, onto a free table spot (`take_out_move`; the blocks resting on it are among
+    them); the misplaced block is then re-placed where it lies (`replace_move`); the
+    pieces on the table, the taken-out ones on their spots included, are planned from
+    there (`plan_rest`)."""
     place = planned_placements(plan)
     pieces, unit = plan.shape.pieces, plan.layout.unit
     checks = []
@@ -305,21 +356,37 @@ def replan_from_partial(plan: AssemblyPlan, placed_now: Mapping[str, np.ndarray]
                                       else centres.get(piece), unit=unit, position_tolerance=position_tolerance,
                                       angle_tolerance=angle_tolerance))
     bad = [c.piece for c in checks if not c.ok]
-    cells = {p: place[p].cells for p in placed_now}
-    for p in bad:
-        blocked = sorted(resting_on(cells, p))
-        if blocked:
-            what = next(c for c in checks if c.piece == p).describe()
-            raise PlanningError(f"partial build: misplaced block {what}, carries {', '.join(blocked)}; "
-                                "it cannot be taken out")
-    replace = tuple(replace_move(place[p], placed_now[p], piece=pieces[p], unit=unit) for p in bad)
-    rest = plan_rest(plan, tuple(placed_now), layout, weights=weights, reach=reach)
-    kept = tuple(c.piece for c in checks if c.ok)
-    return Recovery(kept, tuple(bad), tuple(checks), replace + rest)
+    order = list(placed_now)  # placement order
+    # Every block placed after the first misplaced one comes out (last placed first): each
+    # was released into the build as it stood then, so its grasp and the re-placement's
+    # find that build again (a neighbour put beside a block can block the fingers' way
+    # back to it, not only a block resting on it).
+    first = min((order.index(p) for p in bad), default=len(order))
+    out_order = order[first + 1:][::-1]
+    out = set(out_order)
+    replaced = [order[first]] if bad else []
+    moves: list[Move] = []
+    if out:
+        g = gripper_config(plan.gripper if gripper is None else gripper) if not isinstance(gripper, GripperConfig) \
+            else gripper
+        wrist_reach = g.lateral_reach if not g.can_tilt else 0.0
+        spots = find_spots(layout, plan.shape.extent, reach, len(out), pieces, wrist_reach=wrist_reach)
+        if len(spots) < len(out):
+            raise PlanningError(f"partial build: no free table spot to take out {', '.join(sorted(out))}")
+        for p, spot in zip(out_order, spots):
+            m = take_out_move(place[p], placed_now[p], spot, pieces[p], unit, g)
+            moves.append(m)
+            layout = Layout(layout.blocks + (m.release_pose,), layout.target_x, layout.target_y, layout.target_yaw,
+                            layout.unit)
+    moves += [replace_move(place[p], placed_now[p], piece=pieces[p], unit=unit) for p in replaced]
+    in_build = tuple(p for p in placed_now if p not in out)
+    rest = plan_rest(plan, in_build, layout, weights=weights, reach=reach)
+    kept = tuple(c.piece for c in checks if c.ok and c.piece not in out)
+    return Recovery(kept, tuple(replaced), tuple(checks), tuple(moves) + rest, tuple(out_order))
 
 
 __all__ = ["POSITION_TOLERANCE", "ANGLE_TOLERANCE", "PlacementCheck", "pose_error", "check_placement", "table_pose",
-           "planned_placements", "resting_on", "replace_move", "plan_rest", "Recovery", "replan_from_partial"]
+           "planned_placements", "resting_on", "replace_move", "take_out_move", "plan_rest", "Recovery", "replan_from_partial"]
 
 
 def table_pose(piece, X_TB: np.ndarray, unit: float, *, max_tilt: float = math.radians(5.0)) -> BlockPose:

@@ -134,7 +134,7 @@ class PlannerSystem(LeafSystem):
     not yet do). The target shape is the scenario's."""
 
     def __init__(self, scenario, block_bodies: Mapping[str, int], *, perception: str = "ground_truth",
-                 strategy: str = "first", period: float = 0.05, settle: float = 0.25,
+                 strategy: str = "first", period: float = 0.02, settle: float = 0.0,
                  position_tolerance: float = POSITION_TOLERANCE, angle_tolerance: float = ANGLE_TOLERANCE,
                  pickup_tolerance: tuple[float, float] = (0.005, math.radians(5.0)),
                  max_recoveries_per_block: int = 2, X_GC: RigidTransform | None = None,
@@ -234,15 +234,21 @@ class PlannerSystem(LeafSystem):
 
     # ---- the update: one step of the state machine ---------------------------------------
     def _update(self, context, state):
-        s = self._get(context)
+        s = s0 = self._get(context)
         t = context.get_time()
         try:
+            # Transitions that need no wait run on in the same update (PLAN right after the
+            # survey, the next move right after a confirmed placement).
             new = self._step(context, s, t)
+            for _ in range(8):
+                if new.mode == s.mode or new.mode in ("DONE", "FAILED"):
+                    break
+                s, new = new, self._step(context, new, t)
         except SomaError as e:
             log.warning("planner: %s", e)
             new = self._go(s, "FAILED", t, str(e), error=str(e))
             new = self._home(context, new, t)
-        if new is not s:
+        if new is not s0:
             state.get_mutable_abstract_state(self._state).set_value(new)
         return EventStatus.Succeeded()
 
@@ -446,7 +452,7 @@ class PlannerSystem(LeafSystem):
         dt = time.perf_counter() - w0
         placed = tuple(p for p in s.placed if p in rec.kept)
         info = {"t": round(t, 4), "detected": s.error, "action": rec.describe(), "replaced": list(rec.replaced),
-                "moves": len(rec.moves), "planning_ms": 1e3 * dt}
+                "taken_out": list(rec.taken_out), "moves": len(rec.moves), "planning_ms": 1e3 * dt}
         s = dc.replace(s, queue=rec.moves, placed=placed, n_planned=len(s.made) + len(rec.moves),
                        recoveries=s.recoveries + (info,), attempts=tuple(counts.items()), error="",
                        planning_s=s.planning_s + dt)

@@ -105,6 +105,7 @@ class _State(_Immutable):
     n_planned: int = 0
     emitted: int = 0  # motions handed to the controller so far
     batch: MotionBatch = MotionBatch()
+    batch_time: float = -1.0  # simulation time the batch was made at
     end: ArmEnd | None = None
     wait_until: float = -1.0
     capture: CaptureRequest = CaptureRequest()
@@ -257,17 +258,24 @@ class PlannerSystem(LeafSystem):
         return dc.replace(s, mode=mode, t_mode=t, timeline=s.timeline + ((round(t, 4), mode, note),), **changes)
 
     def _controller_idle(self, context, s: _State) -> bool:
+        """True once the controller has played every motion handed over. PlanningError
+        when it refused a batch (its status says why)."""
         st: ControllerStatus = self.GetInputPort("controller_status").Eval(context)
+        if st.error:
+            raise PlanningError(f"controller refused the motions: {st.error}")
         return st.done and st.index >= s.emitted - 1
 
-    def _hand_over(self, s: _State, motions, scene) -> _State:
-        """Verifies `motions` against the scene and hands them to the controller."""
+    def _hand_over(self, s: _State, motions, scene, t: float) -> _State:
+        """Verifies `motions` against the scene and hands them to the controller. The
+        controller takes a batch at its first update after `t`, so batches made in one
+        update (a chain of transitions) go out as one."""
         w = time.perf_counter()
         report = self.mm.verify(motions, scene)
         c = report.min_clearance
         end = self.mm.end_of(motions[-1])
-        batch = MotionBatch(s.batch.serial + 1, tuple(motions))
-        return dc.replace(s, batch=batch, emitted=s.emitted + len(motions), end=end,
+        earlier = s.batch.motions if s.batch_time == t else ()
+        batch = MotionBatch(s.batch.serial + 1, tuple(earlier) + tuple(motions))
+        return dc.replace(s, batch=batch, batch_time=t, emitted=s.emitted + len(motions), end=end,
                           motion_s=s.motion_s + time.perf_counter() - w,
                           min_clearance=min(s.min_clearance, math.inf if c is None else c.distance))
 
@@ -278,7 +286,7 @@ class PlannerSystem(LeafSystem):
             w = time.perf_counter()
             motion = self.mm.home(s.end, None)
             s = dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w)
-            return dc.replace(self._hand_over(s, [motion], self._scene(context, s)), homed=True)
+            return dc.replace(self._hand_over(s, [motion], self._scene(context, s), t), homed=True)
         except SomaError as e:
             log.warning("planner: go home: %s", e)
             return dc.replace(s, homed=True, error=s.error or f"go home: {e}")
@@ -326,7 +334,7 @@ class PlannerSystem(LeafSystem):
             q = survey_joints(self.mm, RigidTransform(np.asarray(X_TC, float)), self._X_GC, s.end.q)
             motion = self.mm.joint_move(q, s.end, kind="survey", label=f"survey {name}")
             s = dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w, survey_phase="still")
-            return self._hand_over(s, [motion], {})
+            return self._hand_over(s, [motion], {}, t)
         if s.survey_phase == "still":
             if not self._controller_idle(context, s):
                 return s
@@ -360,7 +368,8 @@ class PlannerSystem(LeafSystem):
         # from a camera pose can fold the wrist into the forearm); it plays while the plan is made.
         w = time.perf_counter()
         motion = self.mm.joint_move(self.mm.q_home, s.end, kind="survey", label="survey done")
-        s = self._hand_over(dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w), [motion], self._scene(context, s))
+        s = self._hand_over(dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w), [motion],
+                            self._scene(context, s), t)
         return self._go(s, "PLAN", t, f"{len(layout.blocks)} blocks detected in {s.capture.serial} views")
 
     # ---- EXECUTE ------------------------------------------------------------------------
@@ -394,7 +403,7 @@ class PlannerSystem(LeafSystem):
         index = len(s.made)
         motion = self.mm.move(index, move, s.end, scene)
         s = dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w)
-        s = self._hand_over(s, [motion], scene)
+        s = self._hand_over(s, [motion], scene, t)
         return dc.replace(s, current=move, queue=s.queue[1:], made=s.made + (move,))
 
     def _misplaced(self, s: _State, scene) -> PlacementCheck | None:

@@ -119,11 +119,12 @@ def make_closed_loop(scenario, perception: str = "ground_truth", *, meshcat=None
 
 def run_closed_loop(scenario, out: Path, *, perception: str = "ground_truth", strategy: str = "first",
                     replay: bool = True, live: bool = False, progress=None, extra: dict | None = None,
-                    on_stage=None, max_time: float = 300.0, on_built=None):
+                    on_stage=None, max_time: float = 300.0, on_built=None, planner_options: dict | None = None):
     """Builds the loop, simulates it until the planner is DONE or FAILED and the arm has
     played everything (at most `max_time` s simulated), and writes the outputs into `out`.
     `on_built(loop)` may change the loop's context before it runs (fault injection in
-    tests). Returns a `sim.SimRun`."""
+    tests). `planner_options` go to the PlannerSystem (e.g. `{"closeups": False}`: the depth
+    survey takes the overview only). Returns a `sim.SimRun`."""
     from soma_drake.core.partial_build import equivalent_pose
     from soma_drake.report import MeshcatReplay, Progress, planned_poses_from_moves, write_run
     from soma_drake.sim import SimRun
@@ -140,7 +141,7 @@ def run_closed_loop(scenario, out: Path, *, perception: str = "ground_truth", st
             say(f"Meshcat: {meshcat.web_url()}")
     progress = progress or Progress()
     progress.update("build", force=True)
-    loop = make_closed_loop(scenario, perception, meshcat=meshcat, strategy=strategy)
+    loop = make_closed_loop(scenario, perception, meshcat=meshcat, strategy=strategy, planner_options=planner_options)
     simulator = loop.simulator
     root = simulator.get_mutable_context()
     n_blocks = len(scenario.piece_set())

@@ -9,20 +9,30 @@ States (paper §4-§7 as a loop, issue 10):
 
   OBSERVE_TARGET  the target shape (given by name or file; `--target observe` is not built yet)
   SURVEY_BLOCKS   find the loose blocks: ground truth reads their poses from the plant
-                  (`body_poses` input); depth drives the arm to the overview pose with a
-                  verified trajectory, triggers a capture (`capture` output, read by
-                  `TriggeredPerception`) and reads its `detections` once the arm is still
+                  (`body_poses` input, the arm stays home); depth drives the arm to the
+                  overview pose and then above each block seen (survey_blocks' sequence)
+                  with verified joint moves, triggers a capture at each (`capture` output,
+                  read by `TriggeredPerception`), fuses the close-ups' `detections`, and
+                  goes back to the initial joints
   PLAN            `core.planner.plan_assembly` on the layout seen
-  EXECUTE         move i: checks the block is where the move's pickup expects it (else
-                  RECOVER), times the move from where the arm's schedule ends over the scene
+  EXECUTE         move i: looks at the build (every placed block still in place?) and at
+                  the block to pick (where the move's pickup expects it, 5 mm / 5 deg?),
+                  else RECOVER; times the move from where the arm's schedule ends over the scene
                   as it is, verifies it with Drake's collision checker and hands it to the
                   MotionController (`motions` output, a MotionBatch); waits for it to play
-  VERIFY          after a settle time, looks at the block: within 2 mm / 2 deg of the pose
-                  the move put it in, the next move; else RECOVER
+  VERIFY          once the move has played (the arm has retreated), looks at the block:
+                  within 2 mm / 2 deg of the pose the move put it in (up to the piece's
+                  symmetries), the next move; else RECOVER. The look reads the plant in
+                  both modes: a wrist view of the build is not built yet
   RECOVER         re-plans the rest from the partial build (`core.partial_build`): correct
-                  pieces kept, a misplaced one taken out and re-placed, the loose ones from
-                  where they lie now
+                  pieces kept, the first misplaced one re-placed where it lies after the
+                  blocks placed later are taken out onto free spots, the loose ones planned
+                  from where they lie now; a block that stays wrong after
+                  `max_recoveries_per_block` recoveries fails the run
   DONE / FAILED   the arm goes home; `status` says why a run failed
+
+Transitions that need no wait run on within one update (PLAN right after the survey, the
+next move right after a confirmed placement), so the loop adds almost no idle time.
 
 Outputs: `motions` (MotionBatch) for the controller, `move` (MoveCommand: the move being
 made, abstract) and `status` (PlannerStatus: state, move i of n, last error, recoveries),

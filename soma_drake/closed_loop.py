@@ -65,7 +65,6 @@ def make_closed_loop(scenario, perception: str = "ground_truth", *, meshcat=None
                      planner_options: dict | None = None) -> ClosedLoop:
     """The whole loop in one Diagram (see the module doc). `perception`: ground_truth, depth
     or rgb+depth (depth with the colour image as a cross-check of each block's type)."""
-    from soma_drake.core.pieces import SOMA  # noqa: F401  (the piece set comes from the scenario)
     from soma_drake.station.sim_station import make_simulator, make_station, station_plant
     from soma_drake.systems.controller import connect_to_station, make_motion_controller
     from soma_drake.systems.planner_system import PlannerSystem, block_body_indices

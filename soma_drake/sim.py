@@ -54,6 +54,9 @@ def build_parser() -> OneLineErrorParser:
                    help="none: plan once from the scenario's layout and play it (open loop, the default); "
                         "ground_truth / depth / rgb+depth: the closed loop (PlannerSystem) seeing the blocks "
                         "through the plant or the wrist camera, checking every placement and recovering")
+    p.add_argument("--relook", action="store_true",
+                   help="with depth perception: look at each block again from above it before its pickup "
+                        "(a block moved since the survey is re-planned from where it is seen)")
     return p
 
 
@@ -166,6 +169,10 @@ def run_assembly(scenario, out: Path, *, strategy: str = "first", replay: bool =
 
 def _run(args) -> int:
     logging.basicConfig(level=logging.WARNING)
+    if args.relook and args.perception not in ("depth", "rgb+depth"):
+        from soma_drake.errors import ConfigError
+
+        raise ConfigError(f"--relook needs --perception depth or rgb+depth, not {args.perception}")
     scenario = load(args)
     out = make_output_dir(args.out, "--out")
     extra = {"scenario": args.scenario or "default"}
@@ -176,8 +183,9 @@ def _run(args) -> int:
         from soma_drake.closed_loop import run_closed_loop
 
         result = run_closed_loop(scenario, out, perception=args.perception, strategy=args.strategy,
-                                 replay=args.replay, live=args.meshcat, extra=extra,
-                                 on_stage=lambda text: print(text, flush=True))
+                                 replay=args.replay, live=args.meshcat, extra=dict(extra, relook=args.relook),
+                                 on_stage=lambda text: print(text, flush=True),
+                                 planner_options={"relook": args.relook})
         r = result.report
         for rec in r["recoveries"]:
             print(f"recovery at {rec['t']:.2f} s: {rec['detected']} -> {rec['action']}")

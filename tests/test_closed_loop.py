@@ -140,6 +140,14 @@ def test_blocks_moved_before_their_pickup_and_after_their_placement_are_found_an
         assert check_placement(SOMA[p], place[p], final[p], unit=scenario.unit).ok, p
 
 
+def test_relook_without_depth_is_one_line_and_exit_2(vl, tmp_path, capsys):
+    _, text = vl
+    assert main(["--scenario_text", text, "--relook", "--out", str(tmp_path / "o"), "--no-replay"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--relook needs --perception depth" in err
+    assert not (tmp_path / "o").exists()
+
+
 @pytest.mark.slow
 def test_sim_command_runs_the_closed_loop_with_ground_truth(vl, tmp_path, capsys):
     scenario, text = vl
@@ -154,3 +162,34 @@ def test_sim_command_runs_the_closed_loop_with_ground_truth(vl, tmp_path, capsys
     assert states[:3] == ["SURVEY_BLOCKS", "PLAN", "EXECUTE"] and states[-1] == "DONE"
     assert states.count("VERIFY") == 2
     assert r["min_clearance_m"] > 0 and r["simulated_assembly_time_s"] > 0
+
+
+@pytest.mark.slow
+def test_with_relook_a_block_pushed_after_the_survey_is_seen_again_before_its_pickup(vl):
+    """Depth, `relook`: the V is pushed 12 mm along the table after the survey (while the L is
+    carried); the wrist camera's fresh view from above it before its pickup finds it there,
+    and its move is re-planned from the pose seen."""
+    scenario, _ = vl
+    loop = make_closed_loop(scenario, "depth", planner_options={"relook": True})
+    sim, root = loop.simulator, loop.simulator.get_mutable_context()
+    sim.Initialize()
+    plant = station_plant(loop.station)
+    pushed_at = None
+    while root.get_time() < 60.0:
+        sim.AdvanceTo(root.get_time() + 0.02)
+        st, ps = loop.status(root), loop.planner_state(root)
+        if pushed_at is None and len(ps.made) == 1 and ps.current is not None:
+            _push(plant, root, "V", [-0.012, 0.0, 0.0])
+            pushed_at = root.get_time()
+        if st.finished and loop.controller.status(root).done:
+            break
+    state = loop.planner_state(root)
+    assert pushed_at is not None and state.mode == "DONE", state.timeline
+    assert len(state.recoveries) == 1 and state.recoveries[0]["t"] > pushed_at
+    assert state.recoveries[0]["detected"].startswith("V 1")  # 12 mm as the camera sees it
+    looks = [s.motion.label for s in loop.controller.schedule(root) if s.motion.label.startswith("look ")]
+    assert looks == ["look L", "look V"]
+    final = _final(loop, root)
+    place = {m.piece: m.release_X_TB for m in state.made if m.kind == "place"}
+    for p in ("V", "L"):
+        assert check_placement(SOMA[p], place[p], final[p], unit=scenario.unit).ok, p

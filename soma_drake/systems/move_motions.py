@@ -77,6 +77,16 @@ class MoveMotions:
         return self.builder.move_motion(index, label, move.kind, kf, np.asarray(end.q, dtype=float), end.opening,
                                         end.tilt, self.names.get(move.piece, f"block_{move.piece}"))
 
+    def look_joints(self, move: Move, end: ArmEnd, scene_T: Mapping[str, np.ndarray], rise: float = 0.05):
+        """Arm joints with G `rise` m above the move's above-pickup pose: the wrist camera,
+        aimed under the pads, then looks at the block the move is about to pick."""
+        top = max(scene_top(self.pieces, scene_T, self.unit),
+                  scene_top(self.pieces, {move.piece: move.release_X_TB}, self.unit))
+        kf = move_keyframes(move, RigidTransform(), self.gripper, top, self.pieces[move.piece], unit=self.unit,
+                            config=self.config.keyframes)
+        X = kf.X_above_pickup
+        return self.ik.solve(RigidTransform(X.rotation(), X.translation() + [0.0, 0.0, rise]), end.q)
+
     def joint_move(self, q_to, end: ArmEnd, *, kind: str, label: str) -> TimedMotion:
         """A minimum-jerk joint-space move from `end` to q_to (survey pose or home)."""
         m = go_home_motion(end.q, q_to, self.scenario.arm_limits, opening=end.opening, tilt=end.tilt, label=label,

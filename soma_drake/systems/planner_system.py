@@ -17,7 +17,9 @@ States (paper §4-§7 as a loop, issue 10):
   PLAN            `core.planner.plan_assembly` on the layout seen
   EXECUTE         move i: looks at the build (every placed block still in place?) and at
                   the block to pick (where the move's pickup expects it, 5 mm / 5 deg?),
-                  else RECOVER; times the move from where the arm's schedule ends over the scene
+                  else RECOVER (depth with `relook`: first a verified joint move to 5 cm
+                  above the move's above-pickup pose and a fresh wrist view of the block,
+                  whose pose replaces the survey's); times the move from where the arm's schedule ends over the scene
                   as it is, verifies it with Drake's collision checker and hands it to the
                   MotionController (`motions` output, a MotionBatch); waits for it to play
   VERIFY          once the move has played (the arm has retreated), looks at the block:
@@ -123,6 +125,8 @@ class _State(_Immutable):
     survey_phase: str = ""
     survey_fresh: bool = False
     detections: Detections | None = None  # what the survey saw
+    looked: int = -1  # the move (index) whose block was looked at again (relook)
+    look_phase: str = ""
     layout: Layout | None = None
     homed: bool = False
     timeline: tuple = ()  # (t, state, note)
@@ -150,6 +154,7 @@ class PlannerSystem(LeafSystem):
                  pickup_tolerance: tuple[float, float] = (0.005, math.radians(5.0)),
                  max_recoveries_per_block: int = 2, X_GC: RigidTransform | None = None,
                  detection_timeout: float = 1.0, closeups: bool = True, closeup_height: float = 0.25,
+                 relook: bool = False,
                  motions: MoveMotions | None = None):
         super().__init__()
         if perception not in PERCEPTION_MODES:
@@ -172,6 +177,7 @@ class PlannerSystem(LeafSystem):
         self._detection_timeout = float(detection_timeout)
         self._closeups = bool(closeups)
         self._closeup_height = float(closeup_height)
+        self._relook = bool(relook) and perception == "depth"
         self._centres = {p.name: (p.cells_array + 0.5).mean(axis=0) * self.unit for p in self.pieces}
         self.mm = motions or MoveMotions(scenario)
 
@@ -400,6 +406,8 @@ class PlannerSystem(LeafSystem):
         bad = self._misplaced(s, scene)
         if bad is not None:  # a look at the build before every move: is everything still in place?
             return self._go(s, "RECOVER", t, f"before move {len(s.made) + 1}: {bad.describe()}", error=bad.describe())
+        if self._relook and s.looked != len(s.made) and not self._in_build_area(self._pickup_X_TB(move)):
+            return self._look(context, s, t, move, scene)
         # Is the block where this move's pickup expects it?
         X_now = scene.get(move.piece)
         X_exp = self._pickup_X_TB(move)
@@ -415,6 +423,44 @@ class PlannerSystem(LeafSystem):
         s = dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w)
         s = self._hand_over(s, [motion], scene, t)
         return dc.replace(s, current=move, queue=s.queue[1:], made=s.made + (move,))
+
+    def _in_build_area(self, X_TB: np.ndarray) -> bool:
+        """True when a block at X_TB lies over the target's footprint grown by one unit."""
+        lay = self.scenario.layout()
+        X_TS = lay.X_TS(self.shape.extent)
+        p = np.linalg.inv(X_TS) @ np.append(np.asarray(X_TB, float)[:3, 3], 1.0)
+        ex, ey = self.shape.extent[0] * self.unit, self.shape.extent[1] * self.unit
+        return -self.unit <= p[0] <= ex + self.unit and -self.unit <= p[1] <= ey + self.unit
+
+    def _look(self, context, s: _State, t: float, move: Move, scene) -> _State:
+        """Depth, with `relook`: before a pickup from the table, the arm stops above the block
+        (a verified joint move), the wrist camera takes a fresh view, and the block's pose
+        seen there replaces the survey's; EXECUTE then goes on with it."""
+        if s.look_phase == "":
+            w = time.perf_counter()
+            q = self.mm.look_joints(move, s.end, scene)
+            motion = self.mm.joint_move(q, s.end, kind="survey", label=f"look {move.piece}")
+            s = dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w, look_phase="still")
+            return self._hand_over(s, [motion], scene, t)
+        if s.look_phase == "still":
+            if not self._controller_idle(context, s):
+                return s
+            request = CaptureRequest(s.capture.serial + 1, True, (), f"look {move.piece}")
+            return dc.replace(s, capture=request, look_phase="wait", wait_until=t)
+        if self.GetInputPort("capture_done").Eval(context) != s.capture.serial:
+            if t - s.wait_until > self._detection_timeout:
+                raise PlanningError(f"look at {move.piece}: no detections {self._detection_timeout:.1f} s after "
+                                    "the capture")
+            return s
+        det: Detections = self.GetInputPort("detections").Eval(context)
+        found = [b for b in det.blocks if b.piece == move.piece]
+        s = dc.replace(s, perception_s=s.perception_s + det.time_s, looked=len(s.made), look_phase="")
+        if found:
+            s = dc.replace(s, layout=s.layout.with_block(found[0].block_pose()))
+        else:
+            s = dc.replace(s, timeline=s.timeline + ((round(t, 4), "EXECUTE", f"look: {move.piece} not seen; "
+                                                                         "the survey's pose kept"),))
+        return self._execute(context, s, t)
 
     def _misplaced(self, s: _State, scene) -> PlacementCheck | None:
         """The first placed block off its planned pose by more than the tolerance, or None."""

@@ -127,6 +127,7 @@ def run_closed_loop(scenario, out: Path, *, perception: str = "ground_truth", st
     from soma_drake.core.partial_build import equivalent_pose
     from soma_drake.report import MeshcatReplay, Progress, planned_poses_from_moves, write_run
     from soma_drake.sim import SimRun
+    from soma_drake.station.faults import injected_faults
     from soma_drake.station.sim_station import station_plant
 
     say = on_stage or (lambda text: log.info("%s", text))
@@ -184,6 +185,7 @@ def run_closed_loop(scenario, out: Path, *, perception: str = "ground_truth", st
         "motion_wall_time_s": ps.motion_s, "simulation_wall_time_s": sim_wall,
         "realtime_factor": root.get_time() / sim_wall if sim_wall > 0 else None,
         "timed_out": finished_at is None,
+        "faults": injected_faults(loop.station, root),
     })
     planned = planned_poses_from_moves(made if made else (ps.plan.moves if ps.plan else ()))
     # A symmetric block's detected label may differ from the plant's by a symmetry: the same

@@ -89,3 +89,18 @@ def test_a_trial_that_raises_is_a_failed_trial_through_dask():
 def test_bad_arguments_are_one_line_before_any_trial(argv, needle, capsys):
     code, out, err = _run(["sim", *argv], capsys)
     assert code == 2 and out == "" and len(err.splitlines()) == 1 and needle in err, (code, out, err)
+
+
+@pytest.mark.slow
+def test_a_closed_loop_trial_recovers_from_its_fault(vl_text, tmp_path, capsys):
+    # --perception ground_truth: the trial runs the PlannerSystem's closed loop, which sees
+    # the nudged block and re-places it (a recovery), where the open loop could not.
+    out = tmp_path / "closed.json"
+    text = vl_text[:-1] + ", faults: [!Nudge {after_release: 1, dx: 0.008}]}"
+    argv = ["sim", "--scenario_text", text, "--grippers", "2dof", "--seeds", "1", "--seed0", "3",
+            "--perception", "ground_truth", "--workers", "0", "--json", str(out)]
+    code, stdout, _ = _run(argv, capsys)
+    (t,) = json.loads(out.read_text())["trials"]
+    assert t["perception"] == "ground_truth" and "error" not in t, t
+    assert [f["kind"] for f in t["injected_faults"]] == ["nudge"]
+    assert t["recoveries"] and t["success"] and code == 0, t

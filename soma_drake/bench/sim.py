@@ -50,6 +50,9 @@ def add_arguments(p) -> None:
                    help="faults per trial: none (default), random (one seeded fault), or kinds "
                         "(nudge, knock_over, slip; the camera faults noise_burst, dropped_depth, late_frame need "
                         "a camera, and the open-loop trials run without)")
+    p.add_argument("--perception", choices=("none", "ground_truth", "depth", "rgb+depth"), default="none",
+                   help="none (default): the open loop from ground truth; ground_truth / depth / rgb+depth: the "
+                        "closed loop (PlannerSystem) seeing the blocks that way, recovering from what it sees")
     p.add_argument("--scenario_text", default="{}", metavar="YAML",
                    help="overrides of the default scenario for every trial, e.g. '{pieces: my_pieces.json}'")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
@@ -72,6 +75,7 @@ class TrialSpec:
     scenario_text: str
     strategy: str = "first"
     out: str | None = None
+    perception: str = "none"
 
     @property
     def key(self) -> str:
@@ -89,8 +93,8 @@ def _shapes(names: list[str]) -> list[str]:
 
 
 def trial_specs(args) -> list[TrialSpec]:
-    """The campaign's trials, each with its whole scenario as YAML text (cameras off: the
-    open loop plans from ground truth). Every scenario is validated here, so a bad shape,
+    """The campaign's trials, each with its whole scenario as YAML text (cameras off unless
+    the closed loop sees through them). Every scenario is validated here, so a bad shape,
     scenario text or fault name is one ConfigError before any worker starts."""
     from soma_drake.station.faults import fault_name, faults_from_names
     from soma_drake.station.scenario import DEFAULT_NAME, load_scenario, scenario_to_yaml
@@ -100,15 +104,18 @@ def trial_specs(args) -> list[TrialSpec]:
     for name in [base.target_shape] if args.shapes is None else _shapes(args.shapes):
         for gripper in args.grippers:
             for seed in range(args.seed0, args.seed0 + args.seeds):
+                cameras = base.cameras if args.perception in ("depth", "rgb+depth") else {}
                 scenario = dc.replace(base, target_shape=name, gripper=gripper, random_seed=seed,
-                                      cameras={}).validate()
-                faults = faults_from_names(args.faults, seed=seed, n_blocks=len(scenario.layout().blocks),
-                                           cameras=[])
-                scenario = dc.replace(scenario, faults=faults).validate()
+                                      cameras=cameras).validate()
+                if args.faults.strip() != "none":  # else the scenario text's own `faults:` list
+                    faults = faults_from_names(args.faults, seed=seed, n_blocks=len(scenario.layout().blocks),
+                                               cameras=[c for c, cfg in cameras.items() if cfg.depth])
+                    scenario = dc.replace(scenario, faults=faults).validate()
+                faults = scenario.faults
                 label = scenario.shape().name
                 out = str(Path(args.out) / f"{label}_{gripper}_{seed}") if args.out else None
                 specs.append(TrialSpec(label, gripper, seed, tuple(fault_name(f) for f in faults),
-                                       scenario_to_yaml(scenario), args.strategy, out))
+                                       scenario_to_yaml(scenario), args.strategy, out, args.perception))
     return specs
 
 
@@ -125,13 +132,21 @@ def run_trial(spec: TrialSpec) -> dict:
 
     for name in ("soma_drake", "drake"):
         logging.getLogger(name).setLevel(logging.WARNING)
-    row = {"shape": spec.shape, "gripper": spec.gripper, "seed": spec.seed, "faults": list(spec.faults)}
+    row = {"shape": spec.shape, "gripper": spec.gripper, "seed": spec.seed, "faults": list(spec.faults),
+           "perception": spec.perception}
     wall0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="soma_trial_") as tmp:
         try:
             scenario = load_scenario(None, None, spec.scenario_text)
-            result = run_assembly(scenario, Path(spec.out) if spec.out else Path(tmp), strategy=spec.strategy,
-                                  replay=False, progress=Progress(io.StringIO(), tty=False, plain_interval=1e9))
+            out = Path(spec.out) if spec.out else Path(tmp)
+            quiet = Progress(io.StringIO(), tty=False, plain_interval=1e9)
+            if spec.perception == "none":
+                result = run_assembly(scenario, out, strategy=spec.strategy, replay=False, progress=quiet)
+            else:
+                from soma_drake.closed_loop import run_closed_loop
+
+                result = run_closed_loop(scenario, out, perception=spec.perception, strategy=spec.strategy,
+                                         replay=False, progress=quiet)
         except SomaError as e:
             row.update(success=False, error=" ".join(str(e).split()), wall_time_s=time.perf_counter() - wall0,
                        injected_faults=[], recoveries=[])
@@ -140,9 +155,9 @@ def run_trial(spec: TrialSpec) -> dict:
     worst = max((b["position_error_mm"] for b in r["per_block"]), default=0.0)
     row.update(success=result.success, worst_block_mm=worst,
                simulated_assembly_time_s=r["simulated_assembly_time_s"], wall_time_s=time.perf_counter() - wall0,
-               realtime_factor=r["realtime_factor"], planning_time_ms=r["planning_time_ms"],
-               trajectory_build_ms_per_move=r["trajectory_build_ms_per_move"],
-               verify_time_s=r["verify_time_s"], path_length_m=r["path_length_m"],
+               realtime_factor=r["realtime_factor"], planning_time_ms=r.get("planning_time_ms"),
+               trajectory_build_ms_per_move=r.get("trajectory_build_ms_per_move"),
+               verify_time_s=r.get("verify_time_s"), path_length_m=r["path_length_m"],
                min_clearance_m=r["min_clearance_m"], moves=r["moves"], regrasps=r["regrasps"],
                injected_faults=r.get("faults", []), recoveries=r.get("recoveries", []))
     return row
@@ -215,6 +230,13 @@ def _describe(where: str, rows: list[dict], wall0: float) -> dict:
             "wall_time_s": time.perf_counter() - wall0}
 
 
+def _num(row: dict, key: str, width: int, fmt: str, scale: float = 1.0) -> str:
+    """A figure of the row right-aligned in `width`, or '-' where the run has none (the
+    closed loop plans and verifies move by move: no whole-plan planning or verify time)."""
+    v = row.get(key)
+    return f"{'-':>{width}}" if v is None else f"{scale * v:>{width}{fmt}}"
+
+
 def _print_table(trials: list[dict]) -> None:
     print(f"{'shape':<10}{'gripper':>8}{'seed':>5}{'ok':>4}{'worst mm':>9}{'sim s':>7}{'wall s':>7}"
           f"{'rtf':>6}{'plan ms':>8}{'traj ms/move':>13}{'verify s':>9}{'path m':>7}{'clear mm':>9}"
@@ -227,9 +249,9 @@ def _print_table(trials: list[dict]) -> None:
             continue
         print(f"{head}{'yes' if t['success'] else 'NO':>4}{t['worst_block_mm']:>9.2f}"
               f"{t['simulated_assembly_time_s']:>7.1f}{t['wall_time_s']:>7.1f}"
-              f"{t['realtime_factor'] or 0:>6.2f}{t['planning_time_ms']:>8.1f}"
-              f"{t['trajectory_build_ms_per_move']:>13.0f}{t['verify_time_s']:>9.1f}"
-              f"{t['path_length_m']:>7.2f}{1e3 * (t['min_clearance_m'] or 0):>9.2f}"
+              f"{t['realtime_factor'] or 0:>6.2f}{_num(t, 'planning_time_ms', 8, '.1f')}"
+              f"{_num(t, 'trajectory_build_ms_per_move', 13, '.0f')}{_num(t, 'verify_time_s', 9, '.1f')}"
+              f"{t['path_length_m']:>7.2f}{_num(t, 'min_clearance_m', 9, '.2f', 1e3)}"
               f"{len(t['recoveries']):>4}  {fired}")
 
 

@@ -133,20 +133,33 @@ def test_best_is_the_optimum_when_a_regrasp_is_needed():
 
 @pytest.mark.parametrize("gripper", ["2dof", "1dof"])
 def test_vectorised_move_bounds_equal_the_cheapest_candidates(gripper):
+    """The layout-free move table gives the cheapest candidate's cost exactly; for the
+    1-DOF gripper, whose lateral releases the arm holds only in some headings (a layout
+    matter), exactly that of a wrist without the heading and reach limits, and a lower
+    bound of the limited one's."""
+    import dataclasses as dc
     import math
     from soma_drake.core.grasps import CostWeights, MovePlanner
     from soma_drake.core.grippers import gripper_config
     from soma_drake.core.planner import _direct_bounds, _solution_index
+    g = gripper_config(gripper)
+    free = dc.replace(g, wrist=dc.replace(g.wrist, lateral_heading_min=-math.pi, lateral_heading_max=math.pi,
+                                          lateral_wrist_reach=math.inf))
     for name, seed, weights in (("cube", 3, None), ("bridge", 7, CostWeights(k_width=10, k_yaw=300)),
                                 ("stair", 2, None)):
         shape = library_shape(name)
         lay = random_layout(SOMA, seed)
         w = weights or CostWeights()
-        ctx = _Context(shape, lay, MovePlanner(gripper_config(gripper), w), None, w)
         _, reps, _ = _solution_index(_sols(name))
+        ctx = _Context(shape, lay, MovePlanner(free, w), None, w)
         got = _direct_bounds(ctx, _sols(name), reps)
         want = [ctx.direct(p)[0].cost if ctx.direct(p) else math.inf for p in reps]
         assert list(got) == want  # exactly: the same sums in the same order
+        limited = _Context(shape, lay, MovePlanner(g, w), None, w)
+        real = [limited.direct(p)[0].cost if limited.direct(p) else math.inf for p in reps]
+        assert list(_direct_bounds(limited, _sols(name), reps)) == want
+        assert all(a <= b for a, b in zip(want, real))
+        assert (real == want) == g.can_tilt  # the 1-DOF limits do bite
 
 
 def test_prepare_does_not_change_plans():

@@ -39,7 +39,7 @@ from typing import Sequence
 
 import numpy as np
 
-from soma_drake.core.grippers import GripperConfig
+from soma_drake.core.grippers import GripperConfig, lateral_wrist_mask
 from soma_drake.core.layout import BlockPose
 from soma_drake.core.pieces import Piece
 from soma_drake.core.poses import block_pose, make_transform, placement_pose
@@ -442,10 +442,12 @@ class MovePlanner:
     """Finds every feasible grasp for moving one block to one target (Algorithm 3)."""
 
     def __init__(self, gripper: GripperConfig, weights: CostWeights = DEFAULT_WEIGHTS,
-                 unit: float = 0.025):
+                 unit: float = 0.025, base: tuple[float, float] = (0.0, 0.0)):
         self.gripper = gripper
         self.weights = weights
         self.unit = unit
+        self.base = (float(base[0]), float(base[1]))  # the arm's base axis in the table frame
+        self._lateral_cache: dict = {}  # (candidate table, X_TF) -> indices the arm can hold
         self._tilts = (0, 1, -1) if (gripper.can_tilt and gripper.tilt_limit >= math.pi / 2 - 1e-9) else (0,)
         self._release_pitches = (0, 1, -1)  # both grippers can release laterally
         self._yaws = (0, 1) if gripper.symmetric else (0, 1, 2, 3)
@@ -476,9 +478,34 @@ class MovePlanner:
         k_yaw = self.weights.k_yaw
         yaw_costs = [k_yaw * abs(d) for d in dyaws]
         costs = [f + yaw_costs[q] for f, q in zip(fixed, dq)]
+        order = sorted(self._reachable(items, target.X_TF), key=costs.__getitem__)
         return [Candidate(self, piece, source, target, items[j], dyaws[dq[j]], costs[j], items[j][11], neighbours,
                           build)
-                for j in sorted(range(len(items)), key=costs.__getitem__)]
+                for j in order]
+
+    def _reachable(self, items: tuple, X_TF: np.ndarray) -> range | list[int]:
+        """Indices of `items` the arm can hold at their release: all for a gripper that
+        keeps its body vertical; for the 1-DOF gripper the lateral releases inside the arm's
+        heading window and wrist reach (`GripperConfig.lateral_wrist_ok`) and every vertical
+        one. Cached per candidate table and target pose."""
+        if self.gripper.can_tilt:
+            return range(len(items))
+        key = (id(items), X_TF.tobytes())
+        hit = self._lateral_cache.get(key)
+        if hit is not None and hit[0] is items:
+            return hit[1]
+        lateral = [j for j, it in enumerate(items) if it[2] != 0]
+        keep = [j for j, it in enumerate(items) if it[2] == 0]
+        if lateral:
+            R2, t2 = X_TF[:2, :2], X_TF[:2, 3]
+            p = np.array([items[j][7][:2] for j in lateral]) * self.unit @ R2.T + t2
+            z = np.array([(_RZ[items[j][1]] @ _RY[items[j][2]])[:2, 2] for j in lateral], dtype=float) @ R2.T
+            ok = lateral_wrist_mask(self.gripper, p, z, self.base)
+            keep = sorted(keep + [j for j, good in zip(lateral, ok.tolist()) if good])
+        if len(self._lateral_cache) > 100000:
+            self._lateral_cache.clear()
+        self._lateral_cache[key] = (items, keep)
+        return keep
 
     def _cost_lists(self, items: tuple) -> tuple[list[float], list[int]]:
         """`_cost_parts` as Python lists (cheaper than NumPy for a few dozen items)."""

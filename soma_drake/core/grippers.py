@@ -38,6 +38,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from soma_drake.errors import ConfigError
 
 
@@ -58,6 +60,22 @@ class ArmWrist:
     d5: float = 0.0997
     d4: float = 0.1333
     housing: float = 0.05
+    # Where the arm can hold a lateral (1-DOF, wrist turned) release, as the grasp frame's
+    # heading psi (the angle, counter-clockwise, from the base-to-G direction to z_G in the
+    # table plane) and the horizontal distance of the joint-5 axis point (G + (flange + d6)
+    # z_G) from the base axis. The arm turns its wrist at the clear height and lowers with
+    # wrist 2 standing up from the tool axis (below it is the table); its forearm then comes
+    # down onto wrist 1 from the shoulder, d4 to one side. Turned past psi ~ +90 deg (z_G
+    # across the side of the d4 offset) or past ~ -110 deg (z_G back towards the base) the
+    # forearm meets the palm or the arm has no Cartesian turn and lowering; the joint-5
+    # point farther out than ~0.78 m leaves no solution (the straight-arm bound
+    # sqrt((a2 + a3)^2 + d4^2) = 0.83 m less the wrist-1 link standing up). Measured on the
+    # UR5e model with the closed-form IK, the trajectory builder's turn and lowering, and
+    # Drake's collision checker (the robot against itself and the table), every 15 deg and
+    # 25 mm from 0.25 to 0.75 m: every pose inside these bounds passed.
+    lateral_heading_min: float = math.radians(-90.0)
+    lateral_heading_max: float = math.radians(75.0)
+    lateral_wrist_reach: float = 0.77
 
 
 UR5E_WRIST = ArmWrist()
@@ -198,10 +216,30 @@ class GripperConfig:
         end of the joint-6 housing (the 1-DOF gripper's lateral release)."""
         return self.flange_height + self.wrist.d6 + max(self.wrist.housing, self.wrist.radius)
 
+    def lateral_wrist_ok(self, p_xy, z_xy, base_xy=(0.0, 0.0)) -> bool:
+        """True when the arm can hold this gripper in a lateral release with G's origin
+        over `p_xy` and z_G along the horizontal `z_xy` (table frame, the arm's base axis
+        at `base_xy`): `ArmWrist`'s heading window and wrist reach."""
+        return bool(lateral_wrist_mask(self, [p_xy], [z_xy], base_xy)[0])
+
     @property
     def flange_height(self) -> float:
         """z_G of the wrist flange (UR tool0) above the grasp frame origin."""
         return self.finger_length - self.pad_height / 2 + self.palm_size[2]
+
+
+def lateral_wrist_mask(gripper: GripperConfig, p_xy, z_xy, base_xy=(0.0, 0.0)):
+    """Per row of `p_xy` (G's origin, table frame) and `z_xy` (z_G, a horizontal unit
+    vector), True when the arm can hold `gripper` in that lateral release
+    (`GripperConfig.lateral_wrist_ok`)."""
+    w = gripper.wrist
+    p = np.asarray(p_xy, dtype=float).reshape(-1, 2) - np.asarray(base_xy, dtype=float)
+    z = np.asarray(z_xy, dtype=float).reshape(-1, 2)
+    r = np.hypot(p[:, 0], p[:, 1])
+    psi = np.arctan2(p[:, 0] * z[:, 1] - p[:, 1] * z[:, 0], p[:, 0] * z[:, 0] + p[:, 1] * z[:, 1])
+    wrist = p + (gripper.flange_height + w.d6) * z
+    return ((r > 1e-9) & (psi >= w.lateral_heading_min - 1e-9) & (psi <= w.lateral_heading_max + 1e-9)
+            & (np.hypot(wrist[:, 0], wrist[:, 1]) <= w.lateral_wrist_reach))
 
 
 TWO_DOF = GripperConfig(

@@ -542,15 +542,19 @@ def plan_assembly(shape: Shape, layout: Layout, gripper: GripperConfig | str = "
     g = gripper_config(gripper) if isinstance(gripper, str) else gripper
     validate_layout(layout, shape, reach=reach)
     pieces = shape.pieces
-    planner = MovePlanner(g, weights, layout.unit)
+    planner = MovePlanner(g, weights, layout.unit, base=(reach.base_x, reach.base_y))
 
     # Pre-positioning (paper §7.2): ambiguous and upright blocks go to spots of their own.
     flagged = [b for b in layout.blocks if b.ambiguous or is_upright(pieces[b.piece], b.label)]
     wrist_reach = g.lateral_reach if not g.can_tilt else 0.0  # the 1-DOF gripper turns its wrist
+    # Spots where the lateral wrist holds every heading it can (the block's G within 1.5 units of its centre).
+    wrist_radius = (g.wrist.lateral_wrist_reach - g.flange_height - g.wrist.d6 - 1.5 * layout.unit
+                    if not g.can_tilt else math.inf)
     pre_moves: list[Move] = []
     current = layout
     if flagged:
-        spots = find_spots(layout, shape.extent, reach, len(flagged) + 1, pieces, wrist_reach=wrist_reach)
+        spots = find_spots(layout, shape.extent, reach, len(flagged) + 1, pieces, wrist_reach=wrist_reach,
+                           wrist_radius=wrist_radius)
         index = {n: i for i, n in enumerate(pieces.names)}
         for b, spot in zip(flagged, spots):
             others = [(index[o.piece], pieces[o.piece], o) for o in current.blocks if o.piece != b.piece]
@@ -562,7 +566,8 @@ def plan_assembly(shape: Shape, layout: Layout, gripper: GripperConfig | str = "
         regrasp_spot = spots[-1]
     else:
         def regrasp_spot():
-            return find_spots(layout, shape.extent, reach, 1, pieces, wrist_reach=wrist_reach)[0]
+            return find_spots(layout, shape.extent, reach, 1, pieces, wrist_reach=wrist_reach,
+                              wrist_radius=wrist_radius)[0]
     ctx = _Context(shape, current, planner, regrasp_spot, weights)
 
     # Solutions (paper §5.1): solved now, or kept from `prepare`.

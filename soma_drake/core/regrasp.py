@@ -60,7 +60,7 @@ def _spot_target(spot: Spot, piece: Piece, label: int, unit: float) -> Target:
 
 def find_spots(layout: Layout, extent: Sequence[int], reach: ReachArea, count: int,
                pieces, clearance: float = SPOT_CLEARANCE, step: float = 0.02,
-               wrist_reach: float = 0.0) -> list[Spot]:
+               wrist_reach: float = 0.0, wrist_radius: float = math.inf) -> list[Spot]:
     """`count` free spots, nearest to the target first: a block's half diagonal plus
     `clearance` from every block and from the other spots, one unit more from the
     target area, and inside `reach`.
@@ -69,7 +69,10 @@ def find_spots(layout: Layout, extent: Sequence[int], reach: ReachArea, count: i
     down (`GripperConfig.lateral_reach` for the 1-DOF gripper). Spots at least that
     much farther from the target area come first, so that a put-down there cannot
     reach the build in any direction; nearer ones only when those run out (the
-    planner tests every put-down against the partial build anyway).
+    planner tests every put-down against the partial build anyway). `wrist_radius`: spots
+    at most that far from the arm's base come first still, so that a lateral wrist can put
+    a block down there with z_G in any heading the arm holds (the 1-DOF gripper's reach,
+    `GripperConfig.lateral_wrist_ok`; the planner tests every put-down against it anyway).
 
     Raises PlanningError when the table has no room left.
     """
@@ -84,9 +87,10 @@ def find_spots(layout: Layout, extent: Sequence[int], reach: ReachArea, count: i
     for b in layout.blocks:
         ok &= _distance_to_convex(pts, block_footprint(pieces[b.piece], b, layout.unit)) >= r + clearance
     far = d_target[ok] >= r + max(clearance, wrist_reach) + layout.unit
+    inner = rad[ok] <= wrist_radius
     pts = pts[ok]
     dist = np.hypot(pts[:, 0] - layout.target_x, pts[:, 1] - layout.target_y)
-    order = np.lexsort((dist, ~far))  # far enough first, then nearest to the target
+    order = np.lexsort((dist, ~far, ~inner))  # in the wrist's reach, far enough, then nearest to the target
     spots: list[Spot] = []
     for i in order:
         p = pts[i]
@@ -185,18 +189,27 @@ def plan_regrasp(planner: MovePlanner, piece: Piece, source: BlockPose, target: 
 def plan_preposition(planner: MovePlanner, piece: Piece, source: BlockPose, spot: Spot,
                      neighbours: Neighbours, on_table: int) -> tuple[Candidate, BlockPose]:
     """The cheapest move of a flagged block onto `spot` in a stable, not upright
-    orientation, and the block's pose there. PlanningError when there is none."""
+    orientation, and the block's pose there. PlanningError when there is none.
+
+    The block may lie at the spot's yaw or turned by 45 deg either way (the spot keeps
+    room for any yaw): the arm holds a lateral wrist only in some headings
+    (`GripperConfig.lateral_wrist_ok`), and turning the spot turns the headings a
+    put-down can use."""
     best = None
-    for cls in piece.stable_classes():
-        if is_upright(piece, cls[0]):
-            continue
-        mid = spot.target(piece, cls[0], planner.unit)
-        for c in planner.grasps(piece, source, mid, neighbours):
-            if c.free(0, on_table):
-                if best is None or c.cost < best.cost:
-                    best = c
-                break
+    for yaw in (spot.yaw, spot.yaw + math.pi / 4, spot.yaw - math.pi / 4):
+        at = Spot(spot.x, spot.y, yaw)
+        for cls in piece.stable_classes():
+            if is_upright(piece, cls[0]):
+                continue
+            mid = at.target(piece, cls[0], planner.unit)
+            for c in planner.grasps(piece, source, mid, neighbours):
+                if c.free(0, on_table):
+                    if best is None or c.cost < best[0].cost:
+                        best = (c, at)
+                    break
+        if best is not None:
+            break
     if best is None:
         raise PlanningError(f"pre-positioning stage: block {piece.name} (orientation {source.label}) "
                             f"cannot be moved to a flat orientation at a free spot")
-    return best, spot.pose(piece.name, best.item[0])
+    return best[0], best[1].pose(piece.name, best[0].item[0])

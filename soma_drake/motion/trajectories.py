@@ -201,24 +201,6 @@ class _Builder:
         seg.contact = np.array([np.linalg.norm(self.ik.fk(q).translation() - p1) for q in seg.q])
         return seg
 
-    def turn(self, label: str, name: str, X0: RigidTransform, angle: float, q0: np.ndarray) -> _Segment:
-        """G turned about its own y axis by `angle`, origin fixed, sampled every turn_step.
-
-        Where the turn passes a wrist singularity (the IK branch flips on the way), the arm
-        turns in joint space to the end pose instead (segment `{name}_joint`): the turn happens
-        at the move's clear height, and the collision check verifies the swing like any other
-        motion."""
-        n = max(1, int(math.ceil(abs(angle) / self.config.turn_step)))
-        try:
-            return self.cartesian_run(label, name, lambda u: rotation_about_y(X0, angle * u), n, q0)
-        except PlanningError as e:
-            try:
-                q1 = self.ik.solve(rotation_about_y(X0, angle), q0)
-            except PlanningError:
-                raise e from None
-            log.info("%s, %s: the Cartesian turn meets a singularity; turning in joint space", label, name)
-            return self.transit(label, f"{name}_joint", q0, q1)
-
     def transit(self, label: str, name: str, qa: np.ndarray, qb: np.ndarray, depth: int = 0) -> _Segment:
         """Joint-space motion qa -> qb; a raised midpoint is added (by IK) where the joint
         interpolation would sag below the lower end by more than max_transit_dip."""
@@ -460,24 +442,7 @@ class _Builder:
         lift = descend.reversed("lift")
         turn = None
         if kf.X_turn is not None:
-            def down(q):
-                try:
-                    t = self.turn(label, "turn", kf.X_turn, kf.turn_angle, q)
-                    return t, self.line(label, "lower", kf.X_above_release, kf.X_release, t.q[-1])
-                except PlanningError as e:
-                    # The branch the turn ends in cannot go down (its wrist would meet the
-                    # table or a joint limit): take the IK's branch at the release itself and
-                    # turn to it in joint space, at the clear height.
-                    try:
-                        q_release = self._solve(label, "release", kf.X_release, q)
-                        q_top = self._solve(label, "above-release", kf.X_above_release, q_release)
-                        lower = self.line(label, "lower", kf.X_above_release, kf.X_release, q_top)
-                    except PlanningError:
-                        raise e from None
-                    return self.transit(label, "turn_joint", q, q_top), lower
-
-            q_turn, (turn, lower) = self._first_that_works(label, "turn pose above the release", kf.X_turn,
-                                                           q_ap, down, ("release", kf.X_release))
+            q_turn, turn, lower = self._turn_and_lower(label, kf, q_ap)
             carry = self.transit(label, "transit", q_ap, q_turn)
         else:
             q_ar, lower = self._first_that_works(
@@ -495,6 +460,75 @@ class _Builder:
         if turn is not None:
             items += [_Stop("rest", 0.0), turn.reversed("unturn")]
         return items
+
+    def _turn_and_lower(self, label: str, kf: MoveKeyframes, q_ap: np.ndarray):
+        """(q at the turn pose, turn, lower) of a 1-DOF lateral release.
+
+        The branch the arm reaches the turn pose in decides where the Cartesian turn ends:
+        from a vertical pose with wrist 2 one way the turned wrist ends with wrist 2 under
+        the tool axis (in the table on the way down), with it the other way above. So every
+        IK solution of the turn pose is tried (the nearest to q_ap first, then its wrist
+        joints a whole turn round, then the other branches by `BranchKeepingIk`'s weighted
+        distance), each with a Cartesian turn and the vertical lowering from where it ends;
+        only when none works does the arm turn in joint space to the lowering's start in the
+        release's own branch (segment `turn_joint`, checked like any other motion)."""
+        first_error = None
+        for q in self._turn_starts(label, kf.X_turn, q_ap):
+            try:
+                turn = self.cartesian_run(label, "turn", lambda u: rotation_about_y(kf.X_turn, kf.turn_angle * u),
+                                          max(1, int(math.ceil(abs(kf.turn_angle) / self.config.turn_step))), q)
+                lower = self.line(label, "lower", kf.X_above_release, kf.X_release, turn.q[-1])
+                return q, turn, lower
+            except PlanningError as e:
+                first_error = first_error or e
+        # No branch turns and lowers on a Cartesian path: the release's own branch, reached
+        # in joint space at the clear height.
+        try:
+            q_release = self._solve(label, "release", kf.X_release, q_ap)
+            q_top = self._solve(label, "above-release", kf.X_above_release, q_release)
+            lower = self.line(label, "lower", kf.X_above_release, kf.X_release, q_top)
+            q_turn = self._solve(label, "turn pose above the release", kf.X_turn, q_ap)
+        except PlanningError:
+            solve_all = getattr(self.ik, "solve_all", None)
+            if solve_all is not None:
+                try:
+                    solve_all(kf.X_release)
+                except PlanningError as e:
+                    raise PlanningError(f"{label}, release: {e}") from None
+            raise first_error from None
+        log.info("%s: no IK branch turns the wrist on a Cartesian path (%s); turning in joint space", label,
+                 first_error)
+        return q_turn, self.transit(label, "turn_joint", q_turn, q_top), lower
+
+    def _turn_starts(self, label: str, X: RigidTransform, q_near: np.ndarray) -> list[np.ndarray]:
+        """IK solutions at X: the ik's choice near q_near, its whole-turn variants, then
+        the other closed-form wrist branches of its shoulder and elbow (each at its 2 pi
+        shift nearest q_near, within the limits), nearest first in the ik's joint weights."""
+        q0 = self._solve(label, "turn pose above the release", X, q_near)
+        out = [q0] + self._other_turns(q0)
+        solve_all = getattr(self.ik, "solve_all", None)
+        if solve_all is None:
+            return out
+        try:
+            sols = solve_all(X)
+        except (PlanningError, TypeError):
+            return out
+        w = np.asarray(getattr(self.ik, "weights", np.ones(len(q0))), dtype=float)
+        ref = np.asarray(q_near, dtype=float)
+        others = []
+        for sol in np.atleast_2d(sols):
+            q = sol + 2 * np.pi * np.round((ref - sol) / (2 * np.pi))
+            q = np.where(q < self._lower, q + 2 * np.pi, q)
+            q = np.where(q > self._upper, q - 2 * np.pi, q)
+            if np.any(q < self._lower - 1e-9) or np.any(q > self._upper + 1e-9):
+                continue
+            if min(np.abs(q - p).max() for p in out + others) < 1e-6:
+                continue
+            if np.abs(q[:3] - q0[:3]).max() > np.pi / 2:
+                continue  # another shoulder or elbow branch: a long swing with the block held
+            others.append(q)
+        others.sort(key=lambda q: float(np.sum((w * (q - ref)) ** 2)))
+        return out + others
 
     def _first_that_works(self, label: str, what: str, X: RigidTransform, q_near: np.ndarray, build, goal):
         """(q, build(q)) for the IK solution at X nearest q_near, or, if the Cartesian path

@@ -166,5 +166,24 @@ def make_checker(scenario: Scenario, clearance: float | None = None):
         config = dc.replace(config, clearance=clearance,
                             influence_distance=max(config.influence_distance, clearance + 0.05))
     no_cameras = dc.replace(scenario, cameras={})
-    return MotionChecker(functools.partial(add_station_models, scenario=no_cameras), config=config,
-                         arm=scenario.arm, gripper=GRIPPER)
+    scene: dict = {}
+
+    def add_models(plant):
+        # Drake's collision checker tests that interpolating its default configuration with
+        # itself gives it back bit for bit, and aborts the process when a block's default
+        # quaternion is one ulp off unit length (some yaws of a random layout). The blocks'
+        # default poses are set unturned for that test; their layout poses become the
+        # checker's initial scene.
+        instances = add_station_models(plant, scenario=no_cameras)
+        for name in block_names(no_cameras).values():
+            if plant.HasModelInstanceNamed(name):
+                for index in plant.GetBodyIndices(plant.GetModelInstanceByName(name)):
+                    body = plant.get_body(index)
+                    X = plant.GetDefaultFloatingBaseBodyPose(body)
+                    scene[name] = X.GetAsMatrix4()
+                    plant.SetDefaultFloatingBaseBodyPose(body, RigidTransform(X.translation()))
+        return instances
+
+    checker = MotionChecker(add_models, config=config, arm=scenario.arm, gripper=GRIPPER)
+    checker.initial_scene = {name: scene.get(name, X) for name, X in checker.initial_scene.items()}
+    return checker

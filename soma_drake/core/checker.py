@@ -17,6 +17,8 @@ angular-gap test rather than a convex hull. A move fails when
     itself (its pads aside);
   * a 2-DOF in-hand turn swings the held block closer than the clearance to the
     gripper's palm, finger bodies or wrist;
+  * a 1-DOF lateral release turns the wrist outside the heading window the arm holds or
+    beyond its reach (`grippers.ArmWrist`);
   * the block's lowering path is blocked, or a table release leaves it overlapping
     another block or unstable;
   * the build after a placement is not statically stable;
@@ -57,9 +59,10 @@ class PlanCheckError(PlanningError):
         super().__init__(f"plan check failed at {where}: {reason}")
 
 
-def check_plan(plan, gripper: GripperConfig | str | None = None) -> None:
+def check_plan(plan, gripper: GripperConfig | str | None = None, base_xy=(0.0, 0.0)) -> None:
     """Raises PlanCheckError unless every move of `plan` is feasible and the final build
-    is the target shape (see module doc). Returns None on success."""
+    is the target shape (see module doc); the arm's base axis is at `base_xy` in the
+    table frame. Returns None on success."""
     g = gripper_config(plan.gripper) if gripper is None else (
         gripper_config(gripper) if isinstance(gripper, str) else gripper)
     shape = plan.shape
@@ -107,6 +110,19 @@ def check_plan(plan, gripper: GripperConfig | str | None = None) -> None:
             fail("the 2-DOF gripper must release with its body vertical")
         if g.dof == 1 and not (z_rel[2] > 1 - 1e-9 or abs(z_rel[2]) < 1e-9):
             fail("release is neither vertical nor lateral")
+        if g.dof == 1 and abs(z_rel[2]) < 1e-9:
+            # The arm holds a lateral wrist only in its heading window and reach (ArmWrist).
+            p = m.release_X_TG[:2, 3] - np.asarray(base_xy, dtype=float)
+            heading = math.atan2(p[0] * z_rel[1] - p[1] * z_rel[0], p[0] * z_rel[0] + p[1] * z_rel[1])
+            w = g.wrist
+            if not w.lateral_heading_min - 1e-9 <= heading <= w.lateral_heading_max + 1e-9:
+                fail(f"lateral release with z_G {math.degrees(heading):.0f} deg from the direction away from the "
+                     f"arm's base: outside the {math.degrees(w.lateral_heading_min):.0f}.."
+                     f"{math.degrees(w.lateral_heading_max):.0f} deg the arm holds")
+            reach = float(np.hypot(*(p + (g.flange_height + w.d6) * z_rel[:2])))
+            if reach > w.lateral_wrist_reach + 1e-9:
+                fail(f"lateral release with the arm's wrist {reach:.3f} m from its base, beyond its "
+                     f"{w.lateral_wrist_reach:.2f} m reach")
         _check_pads(piece, held_pick, m.pickup_X_TG @ X_GP_pick, m.width, unit, fail)
         if not g.can_grasp(m.width) or m.opening + 1e-9 < m.width or m.opening > g.max_opening + 1e-9:
             fail(f"width {m.width * 1e3:.1f} mm / opening {m.opening * 1e3:.1f} mm outside the gripper's range")

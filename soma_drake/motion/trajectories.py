@@ -473,7 +473,7 @@ class _Builder:
         only when none works does the arm turn in joint space to the lowering's start in the
         release's own branch (segment `turn_joint`, checked like any other motion)."""
         first_error = None
-        for q in self._turn_starts(label, kf.X_turn, q_ap):
+        for q in self._starts(label, "turn pose above the release", kf.X_turn, q_ap):
             try:
                 turn = self.cartesian_run(label, "turn", lambda u: rotation_about_y(kf.X_turn, kf.turn_angle * u),
                                           max(1, int(math.ceil(abs(kf.turn_angle) / self.config.turn_step))), q)
@@ -500,11 +500,14 @@ class _Builder:
                  first_error)
         return q_turn, self.transit(label, "turn_joint", q_turn, q_top), lower
 
-    def _turn_starts(self, label: str, X: RigidTransform, q_near: np.ndarray) -> list[np.ndarray]:
-        """IK solutions at X: the ik's choice near q_near, its whole-turn variants, then
-        the other closed-form wrist branches of its shoulder and elbow (each at its 2 pi
-        shift nearest q_near, within the limits), nearest first in the ik's joint weights."""
-        q0 = self._solve(label, "turn pose above the release", X, q_near)
+    def _starts(self, label: str, what: str, X: RigidTransform, q_near: np.ndarray) -> list[np.ndarray]:
+        """IK solutions at X to start a Cartesian path from: the ik's choice near q_near,
+        its whole-turn variants, then the other closed-form branches (each at its 2 pi shift
+        nearest q_near, within the limits): first the wrist branches of its shoulder and
+        elbow, then the others, each group nearest first in the ik's joint weights. Near the
+        base both shoulder branches reach a pose and the nearest can be the one whose path
+        meets a singularity."""
+        q0 = self._solve(label, what, X, q_near)
         out = [q0] + self._other_turns(q0)
         solve_all = getattr(self.ik, "solve_all", None)
         if solve_all is None:
@@ -524,24 +527,25 @@ class _Builder:
                 continue
             if min(np.abs(q - p).max() for p in out + others) < 1e-6:
                 continue
-            if np.abs(q[:3] - q0[:3]).max() > np.pi / 2:
-                continue  # another shoulder or elbow branch: a long swing with the block held
             others.append(q)
-        others.sort(key=lambda q: float(np.sum((w * (q - ref)) ** 2)))
+        # the same shoulder and elbow first (a short swing with the block held), nearest first
+        others.sort(key=lambda q: (bool(np.abs(q[:3] - q0[:3]).max() > np.pi / 2),
+                                   float(np.sum((w * (q - ref)) ** 2))))
         return out + others
 
     def _first_that_works(self, label: str, what: str, X: RigidTransform, q_near: np.ndarray, build, goal):
         """(q, build(q)) for the IK solution at X nearest q_near, or, if the Cartesian path
         `build` makes from it fails (a joint limit or a jump on the way), for the same
         solution with a wide-range joint turned by a whole turn (the wrist can wind up
-        across moves; the other turn of it often has room where the nearest has none).
+        across moves; the other turn of it often has room where the nearest has none),
+        then for the other IK branches at X (`_starts`).
         When every try fails and the path's goal (name, pose) itself is out of reach, the
         error says so."""
-        q = self._solve(label, what, X, q_near)
+        starts = self._starts(label, what, X, q_near)
         try:
-            return q, build(q)
+            return starts[0], build(starts[0])
         except PlanningError as first_error:
-            for alt in self._other_turns(q):
+            for alt in starts[1:]:
                 try:
                     return alt, build(alt)
                 except PlanningError:

@@ -144,6 +144,33 @@ def test_releases_the_rule_refuses_fail_on_the_real_arm(arm_and_checker, psi_deg
     assert least is None or least < 0.001
 
 
+def test_the_wrist_turn_searches_the_ik_branches(arm_and_checker):
+    """Stair seed 3, move 5 (a re-grasp put-down near the base, G over (0.235, 0.228)):
+    from the pickup's joints the nearest IK solution of the turn pose has the other
+    shoulder, whose Cartesian turn meets a singularity; the builder turns from another
+    branch on a Cartesian path instead of swinging in joint space, clear of the table and
+    of the arm itself."""
+    from types import SimpleNamespace
+
+    from soma_drake.motion.keyframes import rotation_about_y
+
+    builder, checker, _ = arm_and_checker
+    X_turn = RigidTransform(RotationMatrix(), [0.235, 0.2275, 0.3317])
+    X_above = rotation_about_y(X_turn, math.pi / 2)
+    kf = SimpleNamespace(X_turn=X_turn, turn_angle=math.pi / 2, X_above_release=X_above,
+                         X_release=RigidTransform(X_above.rotation(), [0.235, 0.2275, 0.0975]))
+    q_ap = np.array([-1.06, -2.2, 2.07, -1.44, -1.57, -3.78])
+    nearest = builder._starts("move 5 (regrasp T)", "turn pose", X_turn, q_ap)[0]
+    with pytest.raises(PlanningError, match="move 5 .regrasp T., turn: the joints jump"):
+        builder.cartesian_run("move 5 (regrasp T)", "turn", lambda u: rotation_about_y(X_turn, math.pi / 2 * u),
+                              80, nearest)
+    q, turn, lower = builder._turn_and_lower("move 5 (regrasp T)", kf, q_ap)
+    assert turn.name == "turn" and turn.cartesian and not np.allclose(q, nearest)
+    least = min((d for qq in list(turn.q) + list(lower.q) for _, _, d in checker.distances(qq, 0.03, max_distance=0.05)),
+                default=math.inf)
+    assert least >= 0.001
+
+
 # --- whole plans, verified ------------------------------------------------------------------
 
 

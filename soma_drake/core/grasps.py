@@ -494,18 +494,31 @@ class MovePlanner:
         hit = self._lateral_cache.get(key)
         if hit is not None and hit[0] is items:
             return hit[1]
-        lateral = [j for j, it in enumerate(items) if it[2] != 0]
-        keep = [j for j, it in enumerate(items) if it[2] == 0]
-        if lateral:
-            R2, t2 = X_TF[:2, :2], X_TF[:2, 3]
-            p = np.array([items[j][7][:2] for j in lateral]) * self.unit @ R2.T + t2
-            z = np.array([(_RZ[items[j][1]] @ _RY[items[j][2]])[:2, 2] for j in lateral], dtype=float) @ R2.T
-            ok = lateral_wrist_mask(self.gripper, p, z, self.base)
-            keep = sorted(keep + [j for j, good in zip(lateral, ok.tolist()) if good])
+        vertical, lateral, P, Z = self._lateral_parts(items)
+        keep = vertical
+        if len(lateral):
+            R2 = X_TF[:2, :2]
+            ok = lateral_wrist_mask(self.gripper, P @ R2.T + X_TF[:2, 3], Z @ R2.T, self.base)
+            keep = sorted(vertical + lateral[ok].tolist())
         if len(self._lateral_cache) > 100000:
             self._lateral_cache.clear()
         self._lateral_cache[key] = (items, keep)
         return keep
+
+    def _lateral_parts(self, items: tuple):
+        """(vertical indices, lateral indices, G's xy (metres) and z_G's xy in the target
+        frame of the lateral ones) of a candidate table; layout-independent, cached."""
+        hit = self._cost_cache.get(("lateral", id(items)))
+        if hit is not None and hit[0] is items:
+            return hit[1]
+        vertical = [j for j, it in enumerate(items) if it[2] == 0]
+        lateral = np.array([j for j, it in enumerate(items) if it[2] != 0], dtype=np.int64)
+        P = np.array([items[j][7][:2] for j in lateral.tolist()], dtype=float).reshape(-1, 2) * self.unit
+        Z = np.array([(_RZ[items[j][1]] @ _RY[items[j][2]])[:2, 2] for j in lateral.tolist()],
+                     dtype=float).reshape(-1, 2)
+        parts = (vertical, lateral, P, Z)
+        self._cost_cache[("lateral", id(items))] = (items, parts)
+        return parts
 
     def _cost_lists(self, items: tuple) -> tuple[list[float], list[int]]:
         """`_cost_parts` as Python lists (cheaper than NumPy for a few dozen items)."""
@@ -584,6 +597,8 @@ class MovePlanner:
         if r is None:
             r = self._compute_integer_candidates(piece, l0, label, offset, grid)
             self._int_cache[key] = r
+            if not self.gripper.can_tilt:
+                self._lateral_parts(r)  # with the table: `prepare` fills both
         return r
 
     def _compute_integer_candidates(self, piece: Piece, l0: int, label: int, offset: tuple, grid: CellGrid):

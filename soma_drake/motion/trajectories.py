@@ -14,8 +14,14 @@ samples `cartesian_step` apart (`turn_step` for the turn), each seeded by the pr
 one; a step whose joints move more than `max_joint_step` is halved up to four times, so
 a continuous path near a singularity passes and a branch flip or a joint limit fails
 with a PlanningError naming the move, the segment and the pose. Where the first IK
-solution of a segment's start leads into a joint limit, the same solution with a wrist
-joint a whole turn round is tried (joint ranges of ±2 pi let the wrist wind up).
+solution of a segment's start leads into a joint limit or a jump, the same solution with
+a wrist joint a whole turn round is tried (joint ranges of ±2 pi let the wrist wind up),
+then the pose's other IK branches (the same shoulder and elbow first). For the 1-DOF wrist
+turn this search matters most: the branch the arm holds the vertical turn pose in decides
+whether the turned wrist ends with wrist 2 above the tool axis (it can go down) or below
+it (in the table); only when no branch turns and lowers on Cartesian paths does the arm
+turn in joint space ("turn_joint"). The planner keeps lateral releases where the arm
+holds them (`core.grippers.ArmWrist`: heading window and wrist reach).
 
 Above them the arm moves in joint space. Each section's knots are joined by one C1 cubic
 Hermite spline q(s) in a path parameter s (joint-space arc length on the Cartesian runs):

@@ -79,44 +79,13 @@ def test_the_planner_returns_only_lateral_releases_the_arm_holds():
 
 
 @pytest.fixture(scope="module")
-def arm_and_checker():
-    from soma_drake.motion.config import TrajectoryConfig
-    from soma_drake.motion.trajectories import _Builder
-    from soma_drake.station.execution import arm_ik, make_checker, station_arm
+def probe():
+    from soma_drake.station.lateral_reach import LateralProbe
 
-    sc = dc.replace(_scenario(), blocks=[], random_blocks=None).validate()
-    arm = station_arm(sc)
-    builder = _Builder(arm_ik(arm), arm, sc.gripper_config(), sc.arm_limits, TrajectoryConfig())
-    return builder, make_checker(sc), np.asarray(sc.arm_initial_q(), float)
+    return LateralProbe(_scenario())
 
 
-def _turn_and_lower_clearance(arm_and_checker, p, z, layer, z_turn=0.30):
-    """Least distance (m) of the arm and gripper to the table and to themselves along the
-    builder's wrist turn at z_turn and lowering to a release of the given layer (pads on
-    the cube centre, x_G down), or None when the builder finds no Cartesian path."""
-    from soma_drake.motion.keyframes import rotation_about_y
-
-    builder, checker, q_home = arm_and_checker
-    x = np.array([z[0], z[1], 0.0])
-    R = np.column_stack([x, np.cross([0.0, 0.0, 1.0], x), [0.0, 0.0, 1.0]])
-    p3 = np.array([p[0], p[1], 0.0])
-    X_turn = RigidTransform(RotationMatrix(R), p3 + [0, 0, z_turn])
-    X_above = rotation_about_y(X_turn, math.pi / 2)
-    X_release = RigidTransform(X_above.rotation(), p3 + [0, 0, ONE_DOF.finger_offset + 0.0125 + 0.025 * layer])
-    try:
-        q = builder._starts("probe", "turn", X_turn, q_home)[0]
-        turn = builder.cartesian_run("probe", "turn", lambda u: rotation_about_y(X_turn, math.pi / 2 * u), 80, q)
-        lower = builder.line("probe", "lower", X_above, X_release, turn.q[-1])
-    except PlanningError:
-        return None
-    least = math.inf
-    for qq in list(turn.q[::4]) + list(lower.q):
-        found = checker.distances(qq, 0.03, max_distance=0.05)
-        least = min([least] + [d for _, _, d in found])
-    return least
-
-
-def test_every_release_the_rule_allows_is_clear_on_the_real_arm(arm_and_checker):
+def test_every_release_the_rule_allows_is_clear_on_the_real_arm(probe):
     """Random lateral releases inside the window and reach (at random azimuths, radii and
     layers): the builder's first branch turns and lowers on a Cartesian path that keeps
     1 mm from the table and from the arm itself."""
@@ -130,21 +99,21 @@ def test_every_release_the_rule_allows_is_clear_on_the_real_arm(arm_and_checker)
         z = _heading(r_hat, psi)
         if not ONE_DOF.lateral_wrist_ok(r * r_hat, z):
             continue
-        least = _turn_and_lower_clearance(arm_and_checker, r * r_hat, z, int(rng.integers(0, 3)))
+        least = probe.clearance(r * r_hat, z, int(rng.integers(0, 3)))
         assert least is not None and least >= 0.001, (az, r, math.degrees(psi), least)
         done += 1
 
 
 @pytest.mark.parametrize("psi_deg, r", [(118, 0.47), (-153, 0.47), (180, 0.40), (0, 0.68)])
-def test_releases_the_rule_refuses_fail_on_the_real_arm(arm_and_checker, psi_deg, r):
+def test_releases_the_rule_refuses_fail_on_the_real_arm(probe, psi_deg, r):
     r_hat = BUILD / np.linalg.norm(BUILD)
     z = _heading(r_hat, math.radians(psi_deg))
     assert not ONE_DOF.lateral_wrist_ok(r * r_hat, z)
-    least = _turn_and_lower_clearance(arm_and_checker, r * r_hat, z, 0)
+    least = probe.clearance(r * r_hat, z, 0)
     assert least is None or least < 0.001
 
 
-def test_the_wrist_turn_searches_the_ik_branches(arm_and_checker):
+def test_the_wrist_turn_searches_the_ik_branches(probe):
     """Stair seed 3, move 5 (a re-grasp put-down near the base, G over (0.235, 0.228)):
     from the pickup's joints the nearest IK solution of the turn pose has the other
     shoulder, whose Cartesian turn meets a singularity; the builder turns from another
@@ -154,7 +123,7 @@ def test_the_wrist_turn_searches_the_ik_branches(arm_and_checker):
 
     from soma_drake.motion.keyframes import rotation_about_y
 
-    builder, checker, _ = arm_and_checker
+    builder, checker = probe.builder, probe.checker
     X_turn = RigidTransform(RotationMatrix(), [0.235, 0.2275, 0.3317])
     X_above = rotation_about_y(X_turn, math.pi / 2)
     kf = SimpleNamespace(X_turn=X_turn, turn_angle=math.pi / 2, X_above_release=X_above,

@@ -75,6 +75,34 @@ def test_the_planner_returns_only_lateral_releases_the_arm_holds():
     assert refused >= 3
 
 
+def test_the_planners_filter_is_the_rule():
+    """`MovePlanner`'s cached filter of lateral candidates keeps exactly those that
+    `lateral_wrist_mask` accepts, at targets around the base (and the base moved)."""
+    from soma_drake.core.grasps import _RY, _RZ, MovePlanner
+    from soma_drake.core.grippers import lateral_wrist_mask
+    from soma_drake.core.poses import make_transform, rot_z
+    from soma_drake.core.sequences import CellGrid
+
+    piece = SOMA["L"]
+    rng = np.random.default_rng(3)
+    kept = refused = 0
+    for base in ((0.0, 0.0), (0.1, -0.2)):
+        planner = MovePlanner(ONE_DOF, base=base)
+        items = planner._integer_candidates(piece, 1, 5, (0, 0, 0), CellGrid((3, 3, 3)))
+        lateral = [j for j, it in enumerate(items) if it[2] != 0]
+        assert lateral
+        for _ in range(20):
+            X_TF = make_transform(rot_z(rng.uniform(-math.pi, math.pi)), np.r_[rng.uniform(-0.7, 0.7, 2), 0.0])
+            p = np.array([items[j][7][:2] for j in lateral]) * 0.025 @ X_TF[:2, :2].T + X_TF[:2, 3]
+            z = np.array([(_RZ[items[j][1]] @ _RY[items[j][2]])[:2, 2] for j in lateral], float) @ X_TF[:2, :2].T
+            want = {j for j, ok in zip(lateral, lateral_wrist_mask(ONE_DOF, p, z, base)) if ok}
+            got = set(planner._reachable(items, X_TF)) - {j for j, it in enumerate(items) if it[2] == 0}
+            assert got == want
+            kept += len(got)
+            refused += len(lateral) - len(got)
+    assert kept and refused
+
+
 # --- the rule against the real arm --------------------------------------------------------
 
 

@@ -39,7 +39,7 @@ from typing import Sequence
 
 import numpy as np
 
-from soma_drake.core.grippers import GripperConfig, lateral_wrist_mask
+from soma_drake.core.grippers import GripperConfig
 from soma_drake.core.layout import BlockPose
 from soma_drake.core.pieces import Piece
 from soma_drake.core.poses import block_pose, make_transform, placement_pose
@@ -494,29 +494,41 @@ class MovePlanner:
         hit = self._lateral_cache.get(key)
         if hit is not None and hit[0] is items:
             return hit[1]
-        vertical, lateral, P, Z = self._lateral_parts(items)
+        vertical, lateral, rows = self._lateral_parts(items)
         keep = vertical
-        if len(lateral):
-            R2 = X_TF[:2, :2]
-            ok = lateral_wrist_mask(self.gripper, P @ R2.T + X_TF[:2, 3], Z @ R2.T, self.base)
-            keep = sorted(vertical + lateral[ok].tolist())
+        if lateral:
+            # `lateral_wrist_mask` in plain Python: a few dozen rows, cheaper than NumPy calls.
+            w = self.gripper.wrist
+            lo, hi, reach2 = w.lateral_heading_min - 1e-9, w.lateral_heading_max + 1e-9, w.lateral_wrist_reach ** 2
+            L = self.gripper.flange_height + w.d6
+            (r00, r01, tx), (r10, r11, ty) = X_TF[:2, [0, 1, 3]].tolist()
+            tx, ty = tx - self.base[0], ty - self.base[1]
+            good = []
+            for j, (px, py, zx, zy) in zip(lateral, rows):
+                x, y = r00 * px + r01 * py + tx, r10 * px + r11 * py + ty
+                u, v = r00 * zx + r01 * zy, r10 * zx + r11 * zy
+                if (lo <= math.atan2(x * v - y * u, x * u + y * v) <= hi and (x * x + y * y) > 1e-18
+                        and (x + L * u) ** 2 + (y + L * v) ** 2 <= reach2):
+                    good.append(j)
+            keep = sorted(vertical + good)
         if len(self._lateral_cache) > 100000:
             self._lateral_cache.clear()
         self._lateral_cache[key] = (items, keep)
         return keep
 
     def _lateral_parts(self, items: tuple):
-        """(vertical indices, lateral indices, G's xy (metres) and z_G's xy in the target
-        frame of the lateral ones) of a candidate table; layout-independent, cached."""
+        """(vertical indices, lateral indices, and per lateral one G's xy (metres) and z_G's
+        xy in the target frame) of a candidate table; layout-independent, cached."""
         hit = self._cost_cache.get(("lateral", id(items)))
         if hit is not None and hit[0] is items:
             return hit[1]
         vertical = [j for j, it in enumerate(items) if it[2] == 0]
-        lateral = np.array([j for j, it in enumerate(items) if it[2] != 0], dtype=np.int64)
-        P = np.array([items[j][7][:2] for j in lateral.tolist()], dtype=float).reshape(-1, 2) * self.unit
-        Z = np.array([(_RZ[items[j][1]] @ _RY[items[j][2]])[:2, 2] for j in lateral.tolist()],
-                     dtype=float).reshape(-1, 2)
-        parts = (vertical, lateral, P, Z)
+        lateral = [j for j, it in enumerate(items) if it[2] != 0]
+        rows = []
+        for j in lateral:
+            z = (_RZ[items[j][1]] @ _RY[items[j][2]])[:2, 2].tolist()
+            rows.append((items[j][7][0] * self.unit, items[j][7][1] * self.unit, float(z[0]), float(z[1])))
+        parts = (vertical, lateral, rows)
         self._cost_cache[("lateral", id(items))] = (items, parts)
         return parts
 

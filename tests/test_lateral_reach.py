@@ -190,7 +190,7 @@ def test_the_cube_with_the_1dof_gripper_verifies():
 
 
 @pytest.mark.slow
-@settings(max_examples=2, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 10_000), shape=st.sampled_from(SHAPES), gripper=st.sampled_from(["1dof", "2dof"]),
        upright=st.booleans())
 def test_every_plan_on_random_layouts_passes_verify(seed, shape, gripper, upright):

@@ -207,3 +207,11 @@ def test_every_plan_on_random_layouts_passes_verify(seed, shape, gripper, uprigh
     except PlanningError:
         return
     assert _verify(_scenario(shape, gripper), plan).ok
+
+
+def test_the_verify_sweep_runs_a_case(capsys):
+    from soma_drake.station.verify_sweep import main
+
+    assert main(["--shapes", "pyramid", "--grippers", "2dof", "--seeds", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "pyramid   2dof seed 0: ok" in out and "1/1 verified" in out

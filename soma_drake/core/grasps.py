@@ -442,10 +442,12 @@ class MovePlanner:
     """Finds every feasible grasp for moving one block to one target (Algorithm 3)."""
 
     def __init__(self, gripper: GripperConfig, weights: CostWeights = DEFAULT_WEIGHTS,
-                 unit: float = 0.025):
+                 unit: float = 0.025, base: tuple[float, float] = (0.0, 0.0)):
         self.gripper = gripper
         self.weights = weights
         self.unit = unit
+        self.base = (float(base[0]), float(base[1]))  # the arm's base axis in the table frame
+        self._lateral_cache: dict = {}  # (candidate table, X_TF) -> indices the arm can hold
         self._tilts = (0, 1, -1) if (gripper.can_tilt and gripper.tilt_limit >= math.pi / 2 - 1e-9) else (0,)
         self._release_pitches = (0, 1, -1)  # both grippers can release laterally
         self._yaws = (0, 1) if gripper.symmetric else (0, 1, 2, 3)
@@ -476,9 +478,59 @@ class MovePlanner:
         k_yaw = self.weights.k_yaw
         yaw_costs = [k_yaw * abs(d) for d in dyaws]
         costs = [f + yaw_costs[q] for f, q in zip(fixed, dq)]
+        order = sorted(self._reachable(items, target.X_TF), key=costs.__getitem__)
         return [Candidate(self, piece, source, target, items[j], dyaws[dq[j]], costs[j], items[j][11], neighbours,
                           build)
-                for j in sorted(range(len(items)), key=costs.__getitem__)]
+                for j in order]
+
+    def _reachable(self, items: tuple, X_TF: np.ndarray) -> range | list[int]:
+        """Indices of `items` the arm can hold at their release: all for a gripper that
+        keeps its body vertical; for the 1-DOF gripper the lateral releases inside the arm's
+        heading window and wrist reach (`GripperConfig.lateral_wrist_ok`) and every vertical
+        one. Cached per candidate table and target pose."""
+        if self.gripper.can_tilt:
+            return range(len(items))
+        key = (id(items), X_TF.tobytes())
+        hit = self._lateral_cache.get(key)
+        if hit is not None and hit[0] is items:
+            return hit[1]
+        vertical, lateral, rows = self._lateral_parts(items)
+        keep = vertical
+        if lateral:
+            # `lateral_wrist_mask` in plain Python: a few dozen rows, cheaper than NumPy calls.
+            w = self.gripper.wrist
+            lo, hi, reach2 = w.lateral_heading_min - 1e-9, w.lateral_heading_max + 1e-9, w.lateral_wrist_reach ** 2
+            L = self.gripper.flange_height + w.d6
+            (r00, r01, tx), (r10, r11, ty) = X_TF[:2, [0, 1, 3]].tolist()
+            tx, ty = tx - self.base[0], ty - self.base[1]
+            good = []
+            for j, (px, py, zx, zy) in zip(lateral, rows):
+                x, y = r00 * px + r01 * py + tx, r10 * px + r11 * py + ty
+                u, v = r00 * zx + r01 * zy, r10 * zx + r11 * zy
+                if (lo <= math.atan2(x * v - y * u, x * u + y * v) <= hi and (x * x + y * y) > 1e-18
+                        and (x + L * u) ** 2 + (y + L * v) ** 2 <= reach2):
+                    good.append(j)
+            keep = sorted(vertical + good)
+        if len(self._lateral_cache) > 100000:
+            self._lateral_cache.clear()
+        self._lateral_cache[key] = (items, keep)
+        return keep
+
+    def _lateral_parts(self, items: tuple):
+        """(vertical indices, lateral indices, and per lateral one G's xy (metres) and z_G's
+        xy in the target frame) of a candidate table; layout-independent, cached."""
+        hit = self._cost_cache.get(("lateral", id(items)))
+        if hit is not None and hit[0] is items:
+            return hit[1]
+        vertical = [j for j, it in enumerate(items) if it[2] == 0]
+        lateral = [j for j, it in enumerate(items) if it[2] != 0]
+        rows = []
+        for j in lateral:
+            z = (_RZ[items[j][1]] @ _RY[items[j][2]])[:2, 2].tolist()
+            rows.append((items[j][7][0] * self.unit, items[j][7][1] * self.unit, float(z[0]), float(z[1])))
+        parts = (vertical, lateral, rows)
+        self._cost_cache[("lateral", id(items))] = (items, parts)
+        return parts
 
     def _cost_lists(self, items: tuple) -> tuple[list[float], list[int]]:
         """`_cost_parts` as Python lists (cheaper than NumPy for a few dozen items)."""
@@ -557,6 +609,8 @@ class MovePlanner:
         if r is None:
             r = self._compute_integer_candidates(piece, l0, label, offset, grid)
             self._int_cache[key] = r
+            if not self.gripper.can_tilt:
+                self._lateral_parts(r)  # with the table: `prepare` fills both
         return r
 
     def _compute_integer_candidates(self, piece: Piece, l0: int, label: int, offset: tuple, grid: CellGrid):

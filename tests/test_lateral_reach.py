@@ -210,8 +210,8 @@ def test_every_plan_on_random_layouts_passes_verify(seed, shape, gripper, uprigh
 
 
 def test_the_verify_sweep_runs_a_case(capsys):
-    from soma_drake.station.verify_sweep import main
+    from soma_drake.bench.__main__ import main
 
-    assert main(["--shapes", "pyramid", "--grippers", "2dof", "--seeds", "1"]) == 0
+    assert main(["verify", "--shapes", "pyramid", "--grippers", "2dof", "--seeds", "1"]) == 0
     out = capsys.readouterr().out
     assert "pyramid   2dof seed 0: ok" in out and "1/1 verified" in out

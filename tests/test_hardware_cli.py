@@ -146,3 +146,54 @@ def test_the_assembly_plan_is_made_from_the_scenario_layout_before_anything_move
         assert "layout lacks block(s)" in result.stderr and "needed for shape 'cube'" in result.stderr
         assert "planning the assembly" in result.stdout
         assert ur.call("state")["servo_count"] == 0
+
+
+def test_a_two_block_assembly_is_built_through_the_fake_ur_and_servos(folder, tmp_path):
+    # The whole assembly pipeline on the wire: plan from the scenario's layout, verified
+    # trajectories streamed by servoJ to the fake UR, the 2-DOF gripper's servos driven over
+    # Dynamixel Protocol 2.0. The emulator's joints must sweep the planned motions' range.
+    import json
+
+    from emulators.fake_dynamixel import FakeDynamixel
+    from soma_drake.core.pieces import SOMA
+    from soma_drake.core.planner import plan_assembly
+    from soma_drake.station.execution import plan_motions
+
+    pieces = tmp_path / "vl_pieces.json"
+    pieces.write_text(json.dumps({"name": "vl", "pieces": [
+        {"name": n, "cells": [list(c) for c in SOMA[n].cells], "color": list(SOMA[n].color)[:3]} for n in "VL"]}))
+    target = tmp_path / "vl.txt"
+    target.write_text("; name: vl\n###\n###\n\n#..\n...\n")  # an L and a V standing on it
+    scene = (f"gripper: 2dof, pieces: {pieces}, target_shape: {target}, blocks: [], random_seed: 3, "
+             "random_blocks: {region: [0.20, 0.70, -0.40, 0.40]}")
+    scenario = load_scenario(HARDWARE, "replay", "{" + scene + "}")
+    plan = plan_assembly(scenario.shape(), scenario.layout(), scenario.gripper_config())
+    motions = plan_motions(scenario, plan)
+    t = np.linspace(0.0, 1.0, 200)
+    planned = np.hstack([m.q.vector_values(m.q.start_time() + t * (m.q.end_time() - m.q.start_time()))
+                         for m in motions])
+    ur_host = fresh_host()
+    with FakeUr(ur_host, q0=Q_START) as ur, FakeDynamixel(ids=(1, 2), positions=(1024, 2048)) as bus:
+        # A lenient RTDE watchdog (2 Hz): the test machine may be loaded; the stream is what is tested.
+        drivers = (f"model_drivers: {{ur5e: !UrRtdeDriver {{host: {ur_host}, frequency: 125.0, connect_timeout: 1.0, "
+                   "watchdog_frequency: 2.0}, "
+                   f"gripper: !DynamixelGripperDriver {{port: {bus.port}, motor_ids: [1, 2]}}, "
+                   f"cam_wrist: !ReplayCamera {{folder: '{folder}'}}}}")
+        result = hardware("--scenario", HARDWARE, "--scenario_name", "replay", "--scenario_text",
+                          "{" + scene + ", " + drivers + "}", timeout=240)
+        print(result.stdout, result.stderr[-2000:])
+        assert result.returncode == 0, result.stderr
+        assert "plan: 4 verified motions" in result.stdout and "done in" in result.stdout
+        state = ur.call("state")
+        servo = bus.call("state")
+    duration = sum(m.duration for m in motions)
+    assert state["servo_count"] > 0.9 * 125 * duration
+    # The robot went where the plan goes: its joint range is the planned one (to tracking error).
+    assert np.allclose(state["q_min"], planned.min(axis=1), atol=0.02), (state["q_min"], planned.min(axis=1))
+    assert np.allclose(state["q_max"], planned.max(axis=1), atol=0.02), (state["q_max"], planned.max(axis=1))
+    assert np.allclose(state["q"], Q_START, atol=0.01)  # and came home
+    # The finger servo was closed on each block (towards finger_ticks' closed end, 3072) and
+    # opened again; the tilt servo turned the pads.
+    fingers, tilt = servo["motors"]["1"]["goal_range"], servo["motors"]["2"]["goal_range"]
+    assert fingers[1] > 1024 + 0.5 * (3072 - 1024) and servo["motors"]["1"]["goal"] < fingers[1], fingers
+    assert tilt and tilt[1] > tilt[0], tilt

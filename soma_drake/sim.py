@@ -85,6 +85,8 @@ def run_assembly(scenario, out: Path, *, strategy: str = "first", replay: bool =
     say = on_stage or (lambda text: log.info("%s", text))
     from soma_drake.core.planner import plan_assembly
     from soma_drake.report import MeshcatReplay, Progress, describe_controller, planned_poses_from_moves, write_run
+    from soma_drake.report.block_errors import piece_centres
+    from soma_drake.report.placement_log import PlacementLog, chain_monitors
     from soma_drake.station.execution import make_checker, plan_motions, station_arm
     from soma_drake.station.sim_station import station_plant
     from soma_drake.systems.controller import make_controlled_station
@@ -121,7 +123,13 @@ def run_assembly(scenario, out: Path, *, strategy: str = "first", replay: bool =
     root = simulator.get_mutable_context()
     controller.enqueue(root, motions)
     n_blocks = len(plan.sequence)
-    simulator.set_monitor(progress.monitor(describe_controller(controller, n_blocks)))
+    plant = station_plant(station)
+    placements = PlacementLog(plant, plant.GetFrameByName("grasp", plant.GetModelInstanceByName("gripper")),
+                              controller.schedule(root), controller.player.forward_kinematics,
+                              planned_poses_from_moves(plan.moves), piece_centres(scenario.piece_set(), scenario.unit),
+                              scenario.gripper_config().finger_offset)
+    simulator.set_monitor(chain_monitors(progress.monitor(describe_controller(controller, n_blocks)),
+                                         placements.monitor))
     recorder = MeshcatReplay(meshcat, live=live) if replay else None
     if recorder is not None:
         recorder.start()
@@ -143,7 +151,7 @@ def run_assembly(scenario, out: Path, *, strategy: str = "first", replay: bool =
         "realtime_factor": root.get_time() / sim_wall if sim_wall > 0 else None,
     })
     report, paths = write_run(
-        out, controller=controller, root_context=root, plant=station_plant(station),
+        out, controller=controller, root_context=root, plant=plant, placements=placements,
         planned=planned_poses_from_moves(plan.moves), wall_time_s=time.perf_counter() - wall0,
         planning_time_ms=planning_ms,
         min_clearance_m=None if verification.min_clearance is None else verification.min_clearance.distance,

@@ -63,6 +63,17 @@ def test_two_blocks_are_built_within_2_mm_and_2_deg(two_block_scenario, tmp_path
     assert sum(split["total"][f"{k}_s"] for k in split["categories"] + ["idle"]) == \
         pytest.approx(split["assembly_time_s"], abs=1e-6)
     assert (tmp_path / "report.json").is_file() and (tmp_path / "time_split.png").stat().st_size > 10_000
+    # The per-move record: one entry per carrying move, every checkpoint measured; a place
+    # move's planned put-down (forward kinematics of the planned joints times the held X_GB)
+    # is the plan's pose, so its final error is the per-block one.
+    placed = {e["piece"]: e for e in r["placement_errors"] if e["kind"] == "place"}
+    assert set(placed) == {"V", "L"}
+    for b in r["per_block"]:
+        e = placed[b["piece"]]
+        assert {"grasped", "lowering", "released", "opened", "retreated", "final"} <= set(e)
+        assert e["final"]["world_mm"] == pytest.approx(b["position_error_mm"], abs=1e-6)
+        assert e["final"]["world_deg"] == pytest.approx(b["angle_error_deg"], abs=1e-6)
+        assert e["grasped"]["in_hand_mm"] < 2.0
 
 
 @pytest.mark.parametrize("argv, needle", [

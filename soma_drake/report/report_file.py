@@ -15,6 +15,10 @@ Keys (SI units unless the name says otherwise; null where a figure was not measu
                                "regrasp_s"}], "average_per_block", "total", "assembly_time_s"}
     motions                    [{"label", "kind", "piece", "move_index", "t_start_s", "t_end_s",
                                "path_length_m", "phases": [{"name", "t0_s", "t1_s"}]}]
+    placement_errors           (when the run was monitored by a PlacementLog) per block-carrying
+                               motion: the block's in-hand error at grasp and release, its world
+                               error after release, opening, retreat and at the end, and the later
+                               moves that disturbed it (see report.placement_log)
   plus whatever the caller passes in `extra` (scenario name, shape, gripper, seed, ...).
 """
 
@@ -106,11 +110,12 @@ def write_outputs(out_dir: Path | str, report: Mapping, split: TimeSplit | None 
 def write_run(out_dir: Path | str, *, controller, root_context, plant, planned: Mapping[str, np.ndarray],
               wall_time_s: float, planning_time_ms: float | None, min_clearance_m: float | None,
               pieces: Iterable | None = None, unit: float | None = None, replay=None, extra: Mapping | None = None,
-              title: str = "") -> tuple[dict, dict[str, Path]]:
+              title: str = "", placements=None) -> tuple[dict, dict[str, Path]]:
     """The whole output stage of a run, from the live simulation objects: the controller's
     schedule (up to the context's time) as records, the blocks read from `plant`, errors at
     the blocks' centres (given `pieces` and `unit`), then report.json, the PNG and the
-    replay. Returns (report, paths)."""
+    replay. `placements` (a PlacementLog that monitored the run) adds "placement_errors".
+    Returns (report, paths)."""
     from soma_drake.report.block_errors import piece_centres, read_final_blocks
     from soma_drake.report.records import records_from_schedule
 
@@ -119,4 +124,6 @@ def write_run(out_dir: Path | str, *, controller, root_context, plant, planned: 
     centres = piece_centres(pieces, unit) if pieces is not None and unit is not None else None
     report = build_report(records, final, planned, centres=centres, wall_time_s=wall_time_s,
                           planning_time_ms=planning_time_ms, min_clearance_m=min_clearance_m, extra=extra)
+    if placements is not None:
+        report["placement_errors"] = placements.finish(root_context)
     return report, write_outputs(out_dir, report, replay=replay, title=title)

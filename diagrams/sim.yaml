@@ -39,7 +39,10 @@
       X_PC:
         rotation: !Rpy { deg: [0, 0, 180] }
   model_drivers:
-    ur5e: !Ur5eSimDriver {}
+    # The UR servo at kp 3600 1/s^2, kd 120 1/s (critically damped; with the station's
+    # acceleration feedforward): at the UR5e driver's defaults (900, 60) the arm stood
+    # 0.3-0.8 mm off its planned release pose when the fingers opened.
+    ur5e: !Ur5eSimDriver { kp: [3600, 3600, 3600, 3600, 3600, 3600], kd: [120, 120, 120, 120, 120, 120] }
     gripper: !GripperSimDriver {}
   target_shape: cube
   # Target footprint centre and yaw (soma_drake.core.layout.Layout's target).

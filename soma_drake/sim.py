@@ -88,7 +88,7 @@ def run_assembly(scenario, out: Path, *, strategy: str = "first", replay: bool =
     from soma_drake.report.block_errors import piece_centres
     from soma_drake.report.placement_log import PlacementLog, chain_monitors
     from soma_drake.station.execution import make_checker, plan_motions, station_arm
-    from soma_drake.station.sim_station import station_plant
+    from soma_drake.station.sim_station import plan_up_axes, station_plant
     from soma_drake.systems.controller import make_controlled_station
 
     wall0 = time.perf_counter()
@@ -119,14 +119,15 @@ def run_assembly(scenario, out: Path, *, strategy: str = "first", replay: bool =
             say(f"Meshcat: {meshcat.web_url()}")
     progress = progress or Progress()
     progress.update("build", force=True)
-    simulator, station, controller = make_controlled_station(scenario, meshcat)
+    planned = planned_poses_from_moves(plan.moves)
+    simulator, station, controller = make_controlled_station(scenario, meshcat, block_up_axes=plan_up_axes(planned))
     root = simulator.get_mutable_context()
     controller.enqueue(root, motions)
     n_blocks = len(plan.sequence)
     plant = station_plant(station)
     placements = PlacementLog(plant, plant.GetFrameByName("grasp", plant.GetModelInstanceByName("gripper")),
                               controller.schedule(root), controller.player.forward_kinematics,
-                              planned_poses_from_moves(plan.moves), piece_centres(scenario.piece_set(), scenario.unit),
+                              planned, piece_centres(scenario.piece_set(), scenario.unit),
                               scenario.gripper_config().finger_offset)
     simulator.set_monitor(chain_monitors(progress.monitor(describe_controller(controller, n_blocks)),
                                          placements.monitor))
@@ -152,7 +153,7 @@ def run_assembly(scenario, out: Path, *, strategy: str = "first", replay: bool =
     })
     report, paths = write_run(
         out, controller=controller, root_context=root, plant=plant, placements=placements,
-        planned=planned_poses_from_moves(plan.moves), wall_time_s=time.perf_counter() - wall0,
+        planned=planned, wall_time_s=time.perf_counter() - wall0,
         planning_time_ms=planning_ms,
         min_clearance_m=None if verification.min_clearance is None else verification.min_clearance.distance,
         pieces=scenario.piece_set(), unit=scenario.unit, replay=recorder, extra=info,

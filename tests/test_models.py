@@ -14,7 +14,7 @@ from soma_drake.core.pieces import DEFAULT_UNIT, SOMA, Piece
 from soma_drake.core.poses import block_pose, cell_centres
 from soma_drake.errors import PieceError
 from soma_drake.models.blocks import (SIDE_CLEARANCE, WOOD_DENSITY, add_block, add_blocks, block_body,
-                                      block_mass_properties, block_sdf)
+                                      block_mass_properties, block_sdf, vertical_axis)
 from soma_drake.models.grippers import (CAMERA_AIM_HEIGHT, X_FG, X_GM, add_gripper, finger_joint_names,
                                        gripper_sdf, tilt_joint_names)
 from soma_drake.models.paths import TABLE_URL, add_package
@@ -235,3 +235,45 @@ def test_tilt_turns_the_pad_about_y_G_through_the_pad_centre():
 
 def test_gripper_sdf_names_its_model():
     assert "<model name='hand'>" in gripper_sdf(ONE_DOF, "hand")
+
+
+@pytest.mark.parametrize("up_axis", [0, 1, 2])
+def test_block_up_axis_keeps_the_full_height_along_it(up_axis):
+    builder, plant, scene_graph = _plant_with_scene_graph()
+    instance = add_block(plant, SOMA["V"], up_axis=up_axis)
+    plant.Finalize()
+    inspector = scene_graph.model_inspector()
+    for g in plant.GetCollisionGeometriesForBody(block_body(plant, instance)):
+        box = inspector.GetShape(g)
+        size = np.array([box.width(), box.depth(), box.height()])
+        expected = np.full(3, DEFAULT_UNIT - 2 * SIDE_CLEARANCE)
+        expected[up_axis] = 0.998 * DEFAULT_UNIT
+        np.testing.assert_allclose(size, expected, atol=1e-12)
+    with pytest.raises(PieceError, match="up_axis"):
+        block_sdf(SOMA["V"], up_axis=3)
+
+
+def _rest_height(up_axes):
+    """z of the block frame of a V standing on its side (x_B up) after 0.3 s on the table."""
+    builder, plant, _ = _plant_with_scene_graph(0.002)
+    plant.set_discrete_contact_approximation(DiscreteContactApproximation.kSap)
+    parser = add_package(Parser(plant))
+    (table,) = parser.AddModels(url=TABLE_URL)
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("top", table))
+    X_TB = RigidTransform(RotationMatrix.MakeYRotation(-np.pi / 2), [0.4, 0.0, 0.0])  # x_B = +z_W
+    assert vertical_axis(X_TB) == 0
+    (block,) = add_blocks(plant, [(SOMA["V"], X_TB)], up_axes=up_axes)
+    plant.Finalize()
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(0.3)
+    pc = plant.GetMyContextFromRoot(simulator.get_context())
+    X_WB = block_body(plant, block).EvalPoseInWorld(pc)
+    # the block's lowest nominal face: the cells' faces at x_B = 0 -> z_W = 0
+    return X_WB.translation()[2] - X_TB.translation()[2]
+
+
+def test_a_block_rests_at_its_nominal_height_on_the_face_normal_to_its_up_axis():
+    """Standing on a side face (x_B vertical), a block with the default up axis (z_B) sinks
+    by SIDE_CLEARANCE; with up_axis = the vertical one it sits at its nominal height."""
+    assert _rest_height({"block_V": 0}) == pytest.approx(-0.001 * DEFAULT_UNIT, abs=5e-5)
+    assert _rest_height(None) == pytest.approx(-SIDE_CLEARANCE, abs=5e-5)

@@ -242,3 +242,40 @@ def test_diagrams_command_writes_an_svg_per_scenario(tmp_path):
     assert "sim_default.svg" in svgs and "sim_one_dof.svg" in svgs
     text = (tmp_path / "sim_default.svg").read_text()
     assert text.lstrip().startswith("<?xml") and "ur5e.position" in text and "cam_wrist.depth_image" in text
+
+
+
+def test_arm_follows_a_fast_move_with_acceleration_feedforward(small_station):
+    """The UR servo with the commanded acceleration fed forward: along a minimum-jerk move of
+    0.3 rad on every joint in 0.5 s (peak 1.1 rad/s, 6.9 rad/s^2) the arm stays within
+    1 mrad of the command (measured 0.67), where a PD alone lags by a / kp: 1.9 mrad at the
+    scenario's kp 3600, 7.7 mrad at the UR5e driver's default kp 900. The discrete plant's
+    state after its update at t_n is the state at t_n + h (h = 2 ms): sampled between
+    updates, at t_n + h/2, it is compared with the command at t + h/2."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import TrajectorySource
+    from pydrake.trajectories import PiecewisePolynomial
+
+    scenario, _ = small_station
+    q0 = np.asarray(scenario.arm_initial_q())
+    d = np.array([0.3, -0.3, 0.3, 0.3, 0.3, 0.3])
+    u = np.linspace(0.0, 1.0, 6)
+    samples = np.array([q0 + d * s for s in u ** 3 * (10.0 + u * (-15.0 + 6.0 * u))]).T
+    q_ref = PiecewisePolynomial.LagrangeInterpolatingPolynomial(list(u * 0.5), samples)
+    builder = DiagramBuilder()
+    station = builder.AddSystem(make_station(scenario))
+    source = builder.AddSystem(TrajectorySource(q_ref))
+    builder.Connect(source.get_output_port(), station.GetInputPort("ur5e.position"))
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    sc = station.GetMyMutableContextFromRoot(context)
+    station.GetInputPort("gripper.position").FixValue(sc, [0.08])
+    station.GetInputPort("gripper.tilt").FixValue(sc, [0.0])
+    simulator = Simulator(diagram, context)
+    errors = []
+    for t in np.arange(0.011, 0.7, 0.01):
+        simulator.AdvanceTo(t)
+        q = station.GetOutputPort("ur5e.position_measured").Eval(sc)
+        errors.append(np.abs(q - q_ref.value(min(t + 0.001, 0.5)).ravel()).max())
+    assert max(errors) < 1e-3, max(errors)
+    assert errors[-1] < 1e-4  # and at rest on the goal

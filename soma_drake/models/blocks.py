@@ -16,7 +16,7 @@ Public API, kept stable for perception and planning:
 from __future__ import annotations
 
 import logging
-from typing import Iterable, Sequence
+from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 from pydrake.math import RigidTransform
@@ -33,8 +33,13 @@ log = logging.getLogger(__name__)
 #: Density of the wooden blocks, kg/m^3 (beech/maple ~ 650-750).
 WOOD_DENSITY = 700.0
 
-#: Clearance (m) of a block's collision cubes on each vertical side (the visual cubes are
-#: full size): two blocks side by side on the unit grid have 2 * SIDE_CLEARANCE between them.
+#: Clearance (m) of a block's collision cubes on each side face (the visual cubes are full
+#: size): two blocks side by side on the unit grid have 2 * SIDE_CLEARANCE between them. The
+#: side faces are those parallel to the block's `up_axis` (block-frame axis; default z_B);
+#: along it the cubes keep (almost) the full unit, so that a block resting on the face
+#: normal to up_axis sits at its nominal height. A block resting on a side face sits
+#: SIDE_CLEARANCE low (and what stands on it another SIDE_CLEARANCE): give each block the
+#: axis that is vertical where it will rest (`vertical_axis`).
 SIDE_CLEARANCE = 0.0007
 
 #: Name of a block's single body inside its model instance.
@@ -60,14 +65,24 @@ def block_mass_properties(piece: Piece, unit: float = DEFAULT_UNIT,
     return mass, p_com, I
 
 
+def vertical_axis(X_WB) -> int:
+    """The block-frame axis (0, 1, 2 for x_B, y_B, z_B) nearest the world's vertical in
+    pose X_WB (4x4 or RigidTransform)."""
+    R = as_transform(X_WB).rotation().matrix()
+    return int(np.argmax(np.abs(R[2, :])))
+
+
 def block_sdf(piece: Piece, unit: float = DEFAULT_UNIT, *, density: float = WOOD_DENSITY,
               color: Sequence[float] | None = None, material: ContactMaterial = WOOD,
-              model_name: str | None = None, static: bool = False) -> str:
+              model_name: str | None = None, static: bool = False, up_axis: int = 2) -> str:
     """SDFormat text of one block: body `block`, frame B, one box per unit cube.
 
     `color` defaults to `piece.color`; `static` makes a fixed model (e.g. a target
-    shape mock-up or a perception fixture).
+    shape mock-up or a perception fixture); `up_axis` is the block-frame axis the
+    collision cubes keep their height along (SIDE_CLEARANCE on the four faces parallel to it).
     """
+    if up_axis not in (0, 1, 2):
+        raise PieceError(f"block {piece.name!r}: up_axis must be 0, 1 or 2 (x_B, y_B, z_B), got {up_axis!r}")
     if not unit > 0:
         raise PieceError(f"block {piece.name!r}: unit must be positive, got {unit!r}")
     if not density > 0:
@@ -81,12 +96,14 @@ def block_sdf(piece: Piece, unit: float = DEFAULT_UNIT, *, density: float = WOOD
     # scrapes and pushes them (a real assembly needs the same slack).
     c_size = unit * 0.998
     c_side = unit - 2 * SIDE_CLEARANCE
+    size = [c_side, c_side, c_side]
+    size[up_axis] = c_size
     elements = []
     for i, cell in enumerate(piece.cells):
         pose = pose_text(p=(np.asarray(cell, dtype=float) + 0.5) * unit)
         elements.append(
             f"<collision name='cube_{i}'><pose>{pose}</pose>"
-            f"<geometry><box><size>{c_side:.9g} {c_side:.9g} {c_size:.9g}</size></box></geometry>"
+            f"<geometry><box><size>{size[0]:.9g} {size[1]:.9g} {size[2]:.9g}</size></box></geometry>"
             f"{material.proximity_text()}</collision>"
             f"<visual name='cube_{i}'><pose>{pose}</pose>"
             f"<geometry><box><size>{unit:.9g} {unit:.9g} {unit:.9g}</size></box></geometry>"
@@ -113,12 +130,14 @@ def add_block(plant: MultibodyPlant, piece: Piece, *, unit: float = DEFAULT_UNIT
 
 def add_blocks(plant: MultibodyPlant, blocks: Iterable[tuple[Piece, object]], *,
                X_WT=None, unit: float = DEFAULT_UNIT, fixed: bool = False,
-               name_prefix: str = "block", **sdf_options) -> list[ModelInstanceIndex]:
+               name_prefix: str = "block", up_axes: Mapping[str, int] | None = None,
+               **sdf_options) -> list[ModelInstanceIndex]:
     """Adds blocks at poses X_TB (4x4 or RigidTransform) on a table whose frame is X_WT.
 
     Free blocks get X_WB = X_WT X_TB as their default pose (before Finalize);
     `fixed=True` welds them to the world there instead. Repeated pieces get numbered
     model names (block_V, block_V_2, ...; `name_prefix` replaces "block").
+    `up_axes` {model name: axis} gives blocks their collision `up_axis` (default z_B).
     """
     X_WT = RigidTransform() if X_WT is None else as_transform(X_WT)
     counts: dict[str, int] = {}
@@ -127,7 +146,10 @@ def add_blocks(plant: MultibodyPlant, blocks: Iterable[tuple[Piece, object]], *,
         counts[piece.name] = counts.get(piece.name, 0) + 1
         n = counts[piece.name]
         name = block_model_name(piece, None if n == 1 else n, name_prefix)
-        instance = add_block(plant, piece, unit=unit, model_name=name, **sdf_options)
+        options = dict(sdf_options)
+        if up_axes and name in up_axes:
+            options["up_axis"] = int(up_axes[name])
+        instance = add_block(plant, piece, unit=unit, model_name=name, **options)
         X_WB = X_WT @ as_transform(X_TB)
         body = plant.GetBodyByName(BODY_NAME, instance)
         if fixed:

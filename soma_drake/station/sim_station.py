@@ -94,8 +94,13 @@ def _add_target_model(plant: MultibodyPlant, scenario: Scenario) -> None:
     add_blocks(plant, blocks, unit=scenario.unit, fixed=True, name_prefix="target")
 
 
-def add_station_models(plant: MultibodyPlant, scenario: Scenario) -> dict:
+def add_station_models(plant: MultibodyPlant, scenario: Scenario, block_up_axes: dict | None = None) -> dict:
     """Adds directives, gripper, build-area marker and blocks to `plant` (not finalized).
+
+    `block_up_axes` {block model name: block-frame axis} sets the axis each block's
+    collision cubes keep their full height along (`models.blocks.SIDE_CLEARANCE`; default
+    z_B): the station that executes a plan gives each block the axis vertical in its
+    planned place (`plan_up_axes`), so that no block sits SIDE_CLEARANCE low there.
 
     Returns a dict of the model instances: "arm" (the scenario's `arm`, when its
     directives add it), "gripper" (welded to the arm's tool0), "blocks" (list).
@@ -114,7 +119,7 @@ def add_station_models(plant: MultibodyPlant, scenario: Scenario) -> dict:
     layout = scenario.block_layout()
     out["blocks"] = add_blocks(
         plant, [(p, block_pose(p, l, x, y, yaw, scenario.unit)) for p, l, x, y, yaw in layout],
-        unit=scenario.unit)
+        unit=scenario.unit, up_axes=block_up_axes)
     if scenario.target_model:
         _add_target_model(plant, scenario)
     return out
@@ -199,7 +204,7 @@ def _apply_ur5e_sim(config: Ur5eSimDriver, name: str, builder: DiagramBuilder,
                                                  model_url=arm_model_url(scenario, name))
     controller = builder.AddNamedSystem(f"{name}.controller", InverseDynamicsController(
         controller_plant, kp=np.asarray(config.kp), ki=np.asarray(config.ki), kd=np.asarray(config.kd),
-        has_reference_acceleration=False))
+        has_reference_acceleration=True))
     builder.Connect(plant.get_state_output_port(arm), controller.get_input_port_estimated_state())
     builder.Connect(controller.get_output_port_control(), plant.get_actuation_input_port(arm))
     command = builder.AddNamedSystem(f"{name}.position_command", PassThrough(n))
@@ -207,6 +212,18 @@ def _apply_ur5e_sim(config: Ur5eSimDriver, name: str, builder: DiagramBuilder,
         n, config.control_period, suppress_initial_transient=True))
     builder.Connect(command.get_output_port(), interpolator.get_input_port())
     builder.Connect(interpolator.get_output_port(), controller.get_input_port_desired_state())
+    # Acceleration feedforward, the discrete derivative of the commanded velocity: without it
+    # the PD lags by a / kp while the arm brakes (5 m/s^2 / 900 s^-2 ~ 5 mm of overshoot at the
+    # end of a descent), pressing a held block into its support and springing back as the
+    # fingers open (measured: 1-2 mm below plan at the release, report placement_errors).
+    velocity = builder.AddNamedSystem(f"{name}.velocity_command", Demultiplexer([n, n]))
+    builder.Connect(interpolator.get_output_port(), velocity.get_input_port())
+    accelerator = builder.AddNamedSystem(f"{name}.accelerator", StateInterpolatorWithDiscreteDerivative(
+        n, config.control_period, suppress_initial_transient=True))
+    builder.Connect(velocity.get_output_port(1), accelerator.get_input_port())
+    acceleration = builder.AddNamedSystem(f"{name}.acceleration_command", Demultiplexer([n, n]))
+    builder.Connect(accelerator.get_output_port(), acceleration.get_input_port())
+    builder.Connect(acceleration.get_output_port(1), controller.get_input_port_desired_acceleration())
     builder.ExportInput(command.get_input_port(), f"{name}.position")
     builder.ExportOutput(command.get_output_port(), f"{name}.position_commanded")
     builder.ExportOutput(controller.get_output_port_control(), f"{name}.torque_commanded")
@@ -321,16 +338,26 @@ def _apply_cameras(builder: DiagramBuilder, plant: MultibodyPlant, scene_graph: 
 # ---------------------------------------------------------------------------------
 # The station
 # ---------------------------------------------------------------------------------
-def make_station(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram:
+def plan_up_axes(planned: dict) -> dict[str, int]:
+    """{block model name: the block-frame axis vertical in its planned pose} of
+    {model name: planned X_WB} (e.g. `report.planned_poses_from_moves(plan.moves)`)."""
+    from soma_drake.models.blocks import vertical_axis
+
+    return {name: vertical_axis(X) for name, X in planned.items()}
+
+
+def make_station(scenario: Scenario, meshcat: Meshcat | None = None, *,
+                 block_up_axes: dict | None = None) -> Diagram:
     """Builds the simulated station Diagram for `scenario` (see the module docstring), or
-    the hardware station when its drivers are hardware ones (soma_drake.station.hardware)."""
+    the hardware station when its drivers are hardware ones (soma_drake.station.hardware).
+    `block_up_axes`: see add_station_models."""
     from soma_drake.station.hardware import is_hardware_scenario, make_hardware_station
 
     if is_hardware_scenario(scenario):
         return make_hardware_station(scenario, meshcat)
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
-    instances = add_station_models(plant, scenario)
+    instances = add_station_models(plant, scenario, block_up_axes)
     plant.Finalize()  # the arm's initial joint angles come with its add_model directive
     if GRIPPER in instances:
         _set_default_gripper(plant, instances[GRIPPER], scenario.gripper_config())
@@ -384,4 +411,4 @@ def make_simulator(diagram: Diagram, scenario: Scenario, context: Context | None
 
 
 __all__ = ["make_station", "make_simulator", "make_arm_controller_plant", "arm_model_url", "station_plant", "build_area_pose",
-           "add_station_models", "GripperSetpoint", "MODELS_DIR"]
+           "add_station_models", "plan_up_axes", "GripperSetpoint", "MODELS_DIR"]

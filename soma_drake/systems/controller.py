@@ -553,14 +553,15 @@ def make_motion_controller(scenario, *, limits: ArmLimits | None = None,
                             0.0, limits=limits, time_step=period, update_period=update_period, arm=scenario.arm)
 
 
-def make_controlled_station(scenario, meshcat=None):
+def make_controlled_station(scenario, meshcat=None, *, block_up_axes: dict | None = None):
     """The scenario's station and a MotionController for its arm and gripper, wired in one
     Diagram, and its Simulator (the scenario's simulator_config): (simulator, station,
-    controller). Open-loop entry points then enqueue motions on the controller."""
+    controller). Open-loop entry points then enqueue motions on the controller.
+    `block_up_axes`: see `station.sim_station.add_station_models`."""
     from soma_drake.station.sim_station import make_simulator, make_station
 
     builder = DiagramBuilder()
-    station = builder.AddNamedSystem("station", make_station(scenario, meshcat=meshcat))
+    station = builder.AddNamedSystem("station", make_station(scenario, meshcat=meshcat, block_up_axes=block_up_axes))
     controller = builder.AddNamedSystem("controller", make_motion_controller(scenario, limits=scenario.arm_limits))
     connect_to_station(builder, controller, station)
     return make_simulator(builder.Build(), scenario), station, controller

@@ -29,7 +29,9 @@ functions on the `memq://null` LCM, which adds no LCM publishers; `make_simulato
 builds a Simulator with the scenario's `simulator_config` (`ApplySimulatorConfig`).
 
 Sim drivers (plain-Python dispatch on the driver config type, §STYLE): the UR arm runs
-inverse dynamics + PD on a controller plant (the arm's own model + gripper as one rigid load); the
+inverse dynamics + PD on a controller plant (the arm's own model + gripper as one rigid load),
+the commanded velocity and acceleration taken from the position command by discrete
+derivatives (the acceleration fed forward, so that the arm does not lag by a / kp); the
 gripper joints are position-controlled by the plant's implicit PD actuators, the
 setpoint slewing at the gripper's rated speed and the force limited to max_force.
 """

@@ -74,6 +74,11 @@ def test_two_blocks_are_built_within_2_mm_and_2_deg(two_block_scenario, tmp_path
         assert e["final"]["world_mm"] == pytest.approx(b["position_error_mm"], abs=1e-6)
         assert e["final"]["world_deg"] == pytest.approx(b["angle_error_deg"], abs=1e-6)
         assert e["grasped"]["in_hand_mm"] < 2.0
+        # The servo's acceleration feedforward: the arm starts the descent on its planned pose
+        # (it lagged 5.5 mm without); each block rests on full-height faces where it is placed
+        # (the standing V sat 0.71 mm low with its side clearance under it).
+        assert e["lowering"]["arm_mm"] < 1.0 and e["released"]["arm_mm"] < 1.0
+        assert abs(e["final"]["dz_mm"]) < 0.3
 
 
 @pytest.mark.parametrize("argv, needle", [

@@ -61,6 +61,8 @@ def test_errors_per_checkpoint_and_the_move_that_pushed_a_placed_block():
     entries = log.finish(context)
     L, V = entries
     assert (L["piece"], V["piece"]) == ("L", "V")
+    assert L["start"]["pickup_world_mm"] == pytest.approx(0.3, abs=1e-6)  # where it lay before the grasp
+    assert L["closing"]["pickup_world_mm"] == pytest.approx(0.3, abs=1e-6)
     assert L["grasped"]["in_hand_mm"] == pytest.approx(0.3, abs=1e-6)
     assert L["lowering"]["in_hand_mm"] == pytest.approx(0.3, abs=1e-6)
     assert L["released"]["world_mm"] == pytest.approx(0.3, abs=1e-6)

@@ -3,6 +3,9 @@
 A `PlacementLog` is a `Simulator.set_monitor` callback. From the controller's schedule it
 takes, for every motion that carries a block (an `Attachment`), four checkpoints:
 
+* ``start``, ``closing``  the start of the motion and of its ``close`` phase: the block's world
+  error against where the plan picks it up (``pickup_world_mm`` ...): a block moved before
+  its pickup (by an earlier move, or by the fingers' descent) shows here;
 * ``grasped``   the end of the grip (attachment t0): the block's pose in the grasp frame G,
   measured (X_WG of the station's gripper frame, X_WB of the block) against the plan's X_GB;
 * ``released``  the start of the opening (attachment t1): in-hand error again (slip or turn
@@ -58,7 +61,7 @@ class _Checkpoint:
     t: float
     entry: int  # index into the log's entries
     name: str  # grasped, lowering, released, opened, retreated
-    X_WG_plan: np.ndarray  # the planned grasp frame then
+    X_WG_plan: np.ndarray | None  # the planned grasp frame then (None: a pickup checkpoint)
     X_GB_plan: np.ndarray | None  # the planned in-hand pose then (None once released)
 
 
@@ -82,6 +85,7 @@ class PlacementLog:
         self.entries: list[dict] = []
         self._targets: list[tuple] = []  # (block, piece, planned put-down X_WB, X_GB at grasp, X_GB at release)
         self._checkpoints: list[_Checkpoint] = []
+        self._pickups: list[np.ndarray] = []  # planned X_WB at the grasp, per entry
         self._motion_ends: list[tuple[float, str]] = []
         for sm in schedule:
             m = sm.motion
@@ -99,10 +103,14 @@ class PlacementLog:
                 self.entries.append({"label": m.label, "kind": m.kind, "piece": a.piece, "block": a.block,
                                      "disturbances": []})
                 self._targets.append((a.block, a.piece, X_WB1, np.asarray(a.X_GB, dtype=float), X_GB1))
-                for t, name in ((a.t0, "grasped"), (lower_start, "lowering"), (a.t1, "released"),
-                                (open_end, "opened"), (m.duration, "retreated")):
+                close_start = next((p.t0 for p in m.phases if p.name == "close" and p.t1 <= a.t0 + 1e-9), a.t0)
+                X_WB0 = forward_kinematics(m.q.value(m.q.start_time() + a.t0).ravel()).GetAsMatrix4() @ a.X_GB
+                self._pickups.append(np.asarray(X_WB0, dtype=float))
+                for t, name in ((0.0, "start"), (close_start, "closing"), (a.t0, "grasped"), (lower_start, "lowering"),
+                                (a.t1, "released"), (open_end, "opened"), (m.duration, "retreated")):
                     X_WG_plan = forward_kinematics(m.q.value(m.q.start_time() + t).ravel()).GetAsMatrix4()
                     X_GB_plan = m.held_X_GB(t, finger_offset) if name in ("grasped", "lowering", "released") else None
+                    X_WG_plan = X_WG_plan if name not in ("start", "closing") else None
                     self._checkpoints.append(_Checkpoint(sm.t_start + t, k, name, X_WG_plan, X_GB_plan))
         self._checkpoints.sort(key=lambda c: c.t)
         self._next = 0
@@ -121,6 +129,11 @@ class PlacementLog:
         c = self._centre(piece)
         X_WB = self._X_WB(context, block)
         rec: dict = {"t_s": float(context.get_time())}
+        if cp.X_WG_plan is None:  # before the grasp: where the block is against where the plan picks it up
+            w = _world(X_WB, self._pickups[cp.entry], c)
+            rec.update({f"pickup_{k}": v for k, v in w.items()})
+            entry[cp.name] = rec
+            return
         X_WG = self._frame.CalcPoseInWorld(context).GetAsMatrix4()
         e, a, _, dp = pose_error(X_WG, cp.X_WG_plan, np.zeros(3))
         rec.update(arm_mm=1e3 * e, arm_deg=math.degrees(a), arm_dp_mm=(1e3 * dp).tolist())
@@ -198,7 +211,9 @@ def summarize(entries: list[dict]) -> list[str]:
         g, w, r, o, q = (e.get(k, {}) for k in ("grasped", "lowering", "released", "opened", "retreated"))
         f = e.get("final")
         nan = math.nan
-        line = (f"{e['label']:<28} hand {g.get('in_hand_mm', nan):5.2f}>{w.get('in_hand_mm', nan):5.2f}>"
+        s0, c0 = e.get("start", {}), e.get("closing", {})
+        line = (f"{e['label']:<28} pickup {s0.get('pickup_world_mm', nan):5.2f}>{c0.get('pickup_world_mm', nan):5.2f} mm"
+                f" | hand {g.get('in_hand_mm', nan):5.2f}>{w.get('in_hand_mm', nan):5.2f}>"
                 f"{r.get('in_hand_mm', nan):5.2f} mm {g.get('in_hand_deg', nan):4.2f}>{w.get('in_hand_deg', nan):4.2f}>"
                 f"{r.get('in_hand_deg', nan):4.2f} deg | arm {w.get('arm_mm', nan):4.2f}>{r.get('arm_mm', nan):4.2f} mm "
                 f"| world "

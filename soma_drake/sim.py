@@ -109,9 +109,11 @@ def run_assembly(scenario, out: Path, *, strategy: str = "first", replay: bool =
     say = on_stage or (lambda text: log.info("%s", text))
     from soma_drake.core.planner import plan_assembly
     from soma_drake.report import MeshcatReplay, Progress, describe_controller, planned_poses_from_moves, write_run
+    from soma_drake.report.block_errors import piece_centres
+    from soma_drake.report.placement_log import PlacementLog, chain_monitors
     from soma_drake.station.execution import make_checker, plan_motions, station_arm
     from soma_drake.station.faults import injected_faults
-    from soma_drake.station.sim_station import station_plant
+    from soma_drake.station.sim_station import plan_up_axes, station_plant
     from soma_drake.systems.controller import make_controlled_station
 
     wall0 = time.perf_counter()
@@ -142,11 +144,18 @@ def run_assembly(scenario, out: Path, *, strategy: str = "first", replay: bool =
             say(f"Meshcat: {meshcat.web_url()}")
     progress = progress or Progress()
     progress.update("build", force=True)
-    simulator, station, controller = make_controlled_station(scenario, meshcat)
+    planned = planned_poses_from_moves(plan.moves)
+    simulator, station, controller = make_controlled_station(scenario, meshcat, block_up_axes=plan_up_axes(planned))
     root = simulator.get_mutable_context()
     controller.enqueue(root, motions)
     n_blocks = len(plan.sequence)
-    simulator.set_monitor(progress.monitor(describe_controller(controller, n_blocks)))
+    plant = station_plant(station)
+    placements = PlacementLog(plant, plant.GetFrameByName("grasp", plant.GetModelInstanceByName("gripper")),
+                              controller.schedule(root), controller.player.forward_kinematics,
+                              planned, piece_centres(scenario.piece_set(), scenario.unit),
+                              scenario.gripper_config().finger_offset)
+    simulator.set_monitor(chain_monitors(progress.monitor(describe_controller(controller, n_blocks)),
+                                         placements.monitor))
     recorder = MeshcatReplay(meshcat, live=live) if replay else None
     if recorder is not None:
         recorder.start()
@@ -169,8 +178,8 @@ def run_assembly(scenario, out: Path, *, strategy: str = "first", replay: bool =
         "realtime_factor": root.get_time() / sim_wall if sim_wall > 0 else None,
     })
     report, paths = write_run(
-        out, controller=controller, root_context=root, plant=station_plant(station),
-        planned=planned_poses_from_moves(plan.moves), wall_time_s=time.perf_counter() - wall0,
+        out, controller=controller, root_context=root, plant=plant, placements=placements,
+        planned=planned, wall_time_s=time.perf_counter() - wall0,
         planning_time_ms=planning_ms,
         min_clearance_m=None if verification.min_clearance is None else verification.min_clearance.distance,
         pieces=scenario.piece_set(), unit=scenario.unit, replay=recorder, extra=info,

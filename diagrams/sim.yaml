@@ -7,7 +7,10 @@
 .base: &base
   random_seed: 0
   plant_config:
-    time_step: 0.002
+    # 1 ms: SAP's regularized friction lets a held block creep in the pads in proportion
+    # to the step (0.6-1.2 mm per 1-DOF lateral carry at 2 ms, enough to jam the next block
+    # against it); tests/test_grip_slip.py measures it.
+    time_step: 0.001
     discrete_contact_approximation: sap
     contact_model: hydroelastic_with_fallback
   simulator_config:

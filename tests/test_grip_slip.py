@@ -5,7 +5,8 @@ clear height. SAP's regularized friction lets a held block creep in the pads by 
 proportional to the plant's time step and independent of the grip force (here 0.13 mm at
 2 ms, 0.07 mm at 1 ms; in the whole-station run of a lateral release 0.6-1.2 mm at 2 ms,
 half that at 1 ms), which a lateral release turns into a placement error. This guards the
-scenario's plant config against a coarser step or a contact model that creeps more."""
+simulation scenarios' plant config (diagrams/sim.yaml) against a coarser step or a contact
+model that creeps more."""
 
 import math
 
@@ -88,5 +89,5 @@ def _stack(q: PiecewisePolynomial) -> PiecewisePolynomial:
 
 
 def test_the_scenarios_time_step_keeps_the_in_hand_slip_of_a_wrist_turn_small():
-    slip = _turn_slip(load_scenario().plant_config)
-    assert slip < 0.2e-3, f"held block slips {slip * 1e3:.2f} mm in the pads over a 90 deg wrist turn"
+    slip = _turn_slip(load_scenario(None, "default").plant_config)
+    assert slip < 0.1e-3, f"held block slips {slip * 1e3:.2f} mm in the pads over a 90 deg wrist turn"

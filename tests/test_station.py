@@ -250,7 +250,7 @@ def test_arm_follows_a_fast_move_with_acceleration_feedforward(small_station):
     0.3 rad on every joint in 0.5 s (peak 1.1 rad/s, 6.9 rad/s^2) the arm stays within
     1 mrad of the command (measured 0.67), where a PD alone lags by a / kp: 1.9 mrad at the
     scenario's kp 3600, 7.7 mrad at the UR5e driver's default kp 900. The discrete plant's
-    state after its update at t_n is the state at t_n + h (h = 2 ms): sampled between
+    state after its update at t_n is the state at t_n + h (h: the plant's time step): sampled between
     updates, at t_n + h/2, it is compared with the command at t + h/2."""
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import TrajectorySource
@@ -273,9 +273,10 @@ def test_arm_follows_a_fast_move_with_acceleration_feedforward(small_station):
     station.GetInputPort("gripper.tilt").FixValue(sc, [0.0])
     simulator = Simulator(diagram, context)
     errors = []
-    for t in np.arange(0.011, 0.7, 0.01):
+    h = scenario.plant_config.time_step
+    for t in np.arange(0.01 + h / 2, 0.7, 0.01):
         simulator.AdvanceTo(t)
         q = station.GetOutputPort("ur5e.position_measured").Eval(sc)
-        errors.append(np.abs(q - q_ref.value(min(t + 0.001, 0.5)).ravel()).max())
+        errors.append(np.abs(q - q_ref.value(min(t + h / 2, 0.5)).ravel()).max())
     assert max(errors) < 1e-3, max(errors)
     assert errors[-1] < 1e-4  # and at rest on the goal

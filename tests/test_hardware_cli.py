@@ -129,7 +129,10 @@ def test_a_protective_stop_during_a_run_is_one_line_and_exit_1(folder):
         print(lines)
         assert proc.returncode == 1
         # ur_rtde prints its own diagnostics on stderr; ours is the last line, one line
-        assert lines[-1].startswith("python -m soma_drake.hardware: UR at") and "halted: protective stop" in lines[-1]
+        # The stop is seen in the robot's state or as the refusal of the next servoJ, whichever
+        # comes first: "halted: protective stop" or "halted: servoJ refused: protective stop".
+        assert lines[-1].startswith("python -m soma_drake.hardware: UR at") and "halted: " in lines[-1]
+        assert lines[-1].endswith("protective stop"), lines[-1]
         state = ur.call("state")
         assert state["safety_mode"] == 3 and max(abs(v) for v in state["qd"]) == 0.0
 

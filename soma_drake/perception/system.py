@@ -57,26 +57,37 @@ class PerceptionSystem(LeafSystem):
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._capture)
 
     def _capture(self, context, state):
-        if not self._depth.HasValue(context) or not self._pose.HasValue(context):
+        view = self._view(context, f"t={context.get_time():.2f}")
+        if view is None:
             return
+        views, _ = context.get_abstract_state(self._state).get_value()
+        views = (views + (view,))[-self._max_views:]
+        detections = self._detector.detect(list(views))
+        state.get_mutable_abstract_state(self._state).set_value((views, detections))
+
+    def _view(self, context, name: str) -> View | None:
+        """The View of the connected images and camera pose (None when none is connected or
+        the depth image does not match the intrinsics); `_mask_depth` may blank pixels."""
+        if not self._depth.HasValue(context) or not self._pose.HasValue(context):
+            return None
         img = self._depth.Eval(context)
         if img.width() != self._intrinsics.width or img.height() != self._intrinsics.height:
             log.warning("perception: depth image is %dx%d, intrinsics say %dx%d; skipped",
                         img.width(), img.height(), self._intrinsics.width, self._intrinsics.height)
-            return
+            return None
         depth = np.array(img.data, dtype=np.float32)[:, :, 0]
         depth[~np.isfinite(depth)] = 0.0
+        self._mask_depth(context, depth)
         rgb = None
         if self._rgb.HasValue(context):
             c = self._rgb.Eval(context)
             if c.width() == img.width() and c.height() == img.height():
                 rgb = np.array(c.data)[:, :, :3]
         X_TC = self._X_TW @ self._pose.Eval(context).GetAsMatrix4()
-        view = View(self._intrinsics, X_TC, depth=depth, rgb=rgb, name=f"t={context.get_time():.2f}")
-        views, _ = context.get_abstract_state(self._state).get_value()
-        views = (views + (view,))[-self._max_views:]
-        detections = self._detector.detect(list(views))
-        state.get_mutable_abstract_state(self._state).set_value((views, detections))
+        return View(self._intrinsics, X_TC, depth=depth, rgb=rgb, name=name)
+
+    def _mask_depth(self, context, depth: np.ndarray) -> None:
+        """Hook: blank (set to 0) depth pixels that must not be detected; none here."""
 
     def _calc_detections(self, context, output):
         output.set_value(context.get_abstract_state(self._state).get_value()[1])

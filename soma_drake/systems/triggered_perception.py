@@ -25,7 +25,6 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.sensors import ImageLabel16I
 
-from soma_drake.perception.camera import View
 from soma_drake.perception.system import PerceptionSystem
 from soma_drake.systems.controller import _Immutable
 
@@ -67,29 +66,20 @@ class TriggeredPerception(PerceptionSystem):
             log.warning("perception: capture %d asked for, but no depth image or camera pose is connected",
                         request.serial)
             return
-        img = self._depth.Eval(context)
-        if img.width() != self._intrinsics.width or img.height() != self._intrinsics.height:
-            log.warning("perception: depth image is %dx%d, intrinsics say %dx%d; skipped",
-                        img.width(), img.height(), self._intrinsics.width, self._intrinsics.height)
+        view = self._view(context, request.name or f"t={context.get_time():.2f}")
+        if view is None:
             return
-        depth = np.array(img.data, dtype=np.float32)[:, :, 0]
-        depth[~np.isfinite(depth)] = 0.0
-        if len(self._robot_labels) and self._label.HasValue(context):
-            labels = self._label.Eval(context)
-            if labels.width() == img.width() and labels.height() == img.height():
-                depth[np.isin(np.array(labels.data)[:, :, 0], self._robot_labels)] = 0.0
-        rgb = None
-        if self._rgb.HasValue(context):
-            c = self._rgb.Eval(context)
-            if c.width() == img.width() and c.height() == img.height():
-                rgb = np.array(c.data)[:, :, :3]
-        X_TC = self._X_TW @ self._pose.Eval(context).GetAsMatrix4()
-        view = View(self._intrinsics, X_TC, depth=depth, rgb=rgb,
-                    name=request.name or f"t={context.get_time():.2f}")
         views, _ = context.get_abstract_state(self._state).get_value()
         views = (view,) if request.fresh else (views + (view,))[-self._max_views:]
         detections = self._detector.detect(list(views), expected=request.expected or None)
         state.get_mutable_abstract_state(self._state).set_value((views, detections))
+
+    def _mask_depth(self, context, depth: np.ndarray) -> None:
+        """The robot's own pixels (by the label image) are no block."""
+        if len(self._robot_labels) and self._label.HasValue(context):
+            labels = self._label.Eval(context)
+            if labels.width() == depth.shape[1] and labels.height() == depth.shape[0]:
+                depth[np.isin(np.array(labels.data)[:, :, 0], self._robot_labels)] = 0.0
 
 
 __all__ = ["CaptureRequest", "TriggeredPerception"]

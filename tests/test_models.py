@@ -29,22 +29,31 @@ def _plant_with_scene_graph(time_step=0.0):
 
 # ---- blocks -------------------------------------------------------------------------
 @pytest.mark.parametrize("piece", list(SOMA), ids=lambda p: p.name)
-def test_block_collision_cubes_sit_on_the_cells_of_frame_B(piece):
+def test_block_collision_boxes_cover_exactly_the_cells_of_frame_B(piece):
     builder, plant, scene_graph = _plant_with_scene_graph()
     instance = add_block(plant, piece)
     plant.Finalize()
     body = block_body(plant, instance)
     inspector = scene_graph.model_inspector()
-    centres = sorted(tuple(np.round(inspector.GetPoseInFrame(g).translation(), 9))
-                     for g in plant.GetCollisionGeometriesForBody(body))
-    expected = sorted(tuple(np.round(c, 9)) for c in cell_centres(piece, np.eye(4)))
-    assert centres == expected
-    for g in plant.GetCollisionGeometriesForBody(body):
-        box = inspector.GetShape(g)  # the side clearance on the vertical faces, a hair lower than the unit
-        assert box.width() == box.depth() == pytest.approx(DEFAULT_UNIT - 2 * SIDE_CLEARANCE, abs=1e-12)
-        assert box.height() == pytest.approx(DEFAULT_UNIT, rel=0.005)
+    geometries = plant.GetCollisionGeometriesForBody(body)
+    assert len(geometries) == {"V": 2, "L": 2, "T": 2, "Z": 2, "A": 2, "B": 3, "P": 3}[piece.name]
+    u, clearance = DEFAULT_UNIT, SIDE_CLEARANCE
+    cells = {tuple(c) for c in piece.cells}
+    covered = []
+    for g in geometries:
+        p, box = inspector.GetPoseInFrame(g).translation(), inspector.GetShape(g)
+        size = np.array([box.width(), box.depth(), box.height()])
+        # whole cells along each axis, less the side clearance on the vertical (x, y) faces,
+        # a hair lower than whole cells along z_B (the default up axis)
+        n = np.round(size / u).astype(int)
+        np.testing.assert_allclose(size[:2], n[:2] * u - 2 * clearance, atol=1e-12)
+        assert size[2] == pytest.approx(n[2] * u, rel=0.005)
+        lo = np.round((p - n * u / 2) / u).astype(int)
+        covered += [(x, y, z) for x in range(lo[0], lo[0] + n[0]) for y in range(lo[1], lo[1] + n[1])
+                    for z in range(lo[2], lo[2] + n[2])]
         props = inspector.GetProximityProperties(g)
         assert props.GetProperty("material", "coulomb_friction").static_friction() > 0.4
+    assert sorted(covered) == sorted(cells)  # every cell once, nothing outside the piece
 
 
 @pytest.mark.parametrize("piece", list(SOMA), ids=lambda p: p.name)
@@ -70,7 +79,7 @@ def test_block_inertia_of_a_single_cube_is_textbook():
 def test_block_sdf_options_and_errors():
     text = block_sdf(SOMA["T"], 0.03, color=(0.1, 0.2, 0.3), model_name="tee", static=True)
     assert "<model name='tee'>" in text and "0.1 0.2 0.3 1" in text and "<static>true</static>" in text
-    assert text.count("<collision") == 4
+    assert text.count("<collision") == 2 and text.count("<visual") == 4
     with pytest.raises(PieceError, match="unit"):
         block_sdf(SOMA["T"], 0.0)
 
@@ -240,14 +249,15 @@ def test_gripper_sdf_names_its_model():
 @pytest.mark.parametrize("up_axis", [0, 1, 2])
 def test_block_up_axis_keeps_the_full_height_along_it(up_axis):
     builder, plant, scene_graph = _plant_with_scene_graph()
-    instance = add_block(plant, SOMA["V"], up_axis=up_axis)
+    instance = add_block(plant, SOMA["A"], up_axis=up_axis)  # A: boxes of 2 cells along x_B and z_B
     plant.Finalize()
     inspector = scene_graph.model_inspector()
     for g in plant.GetCollisionGeometriesForBody(block_body(plant, instance)):
         box = inspector.GetShape(g)
         size = np.array([box.width(), box.depth(), box.height()])
-        expected = np.full(3, DEFAULT_UNIT - 2 * SIDE_CLEARANCE)
-        expected[up_axis] = 0.998 * DEFAULT_UNIT
+        cells = np.round(size / DEFAULT_UNIT)
+        expected = cells * DEFAULT_UNIT - 2 * SIDE_CLEARANCE
+        expected[up_axis] = cells[up_axis] * DEFAULT_UNIT - 0.002 * DEFAULT_UNIT
         np.testing.assert_allclose(size, expected, atol=1e-12)
     with pytest.raises(PieceError, match="up_axis"):
         block_sdf(SOMA["V"], up_axis=3)

@@ -120,7 +120,7 @@ class Scenario:
     simulation_duration: float = math.inf
     directives: list[ModelDirective] = dc.field(default_factory=_default_directives)
     plant_config: MultibodyPlantConfig = dc.field(default_factory=lambda: MultibodyPlantConfig(
-        time_step=0.002, discrete_contact_approximation="sap",
+        time_step=0.001, discrete_contact_approximation="lagged",
         contact_model="hydroelastic_with_fallback"))
     simulator_config: SimulatorConfig = dc.field(default_factory=lambda: SimulatorConfig(
         max_step_size=0.01, target_realtime_rate=0.0, publish_every_time_step=False))

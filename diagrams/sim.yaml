@@ -91,6 +91,11 @@
       rgb: true
       depth: true
       label: true
+  # The wrist camera's images carry the D405-like sensor noise of
+  # soma_drake.perception.sensor_noise (axial noise, flying pixels, dropouts, stereo
+  # occlusion; lighting and pixel noise on colour); `{}` = its defaults, null = ideal.
+  camera_noise:
+    cam_wrist: { depth: {}, color: {} }
   visualization:
     publish_period: 0.04
     publish_proximity: false

@@ -107,6 +107,7 @@ def make_closed_loop(scenario, perception: str = "ground_truth", *, meshcat=None
         builder.Connect(planner.GetOutputPort("capture"), percept.GetInputPort("capture"))
         builder.Connect(percept.GetOutputPort("detections"), planner.GetInputPort("detections"))
         builder.Connect(percept.GetOutputPort("capture_done"), planner.GetInputPort("capture_done"))
+        builder.Connect(percept.GetOutputPort("views"), planner.GetInputPort("views"))
     builder.ExportOutput(planner.GetOutputPort("status"), "planner.status")
     builder.ExportOutput(planner.GetOutputPort("move"), "planner.move")
     builder.ExportOutput(controller.GetOutputPort("status"), "controller.status")
@@ -180,7 +181,7 @@ def run_closed_loop(scenario, out: Path, *, perception: str = "ground_truth", st
         "regrasps": sum(m.kind == "regrasp" for m in made), "verified": True,
         "planner_state": ps.mode, "planner_error": ps.error or None,
         "state_timeline": [{"t": t, "state": s, "note": n} for t, s, n in ps.timeline],
-        "recoveries": list(ps.recoveries),
+        "recoveries": list(ps.recoveries), "build_checks": list(ps.checks),
         "perception_time_s": ps.perception_s, "planning_wall_time_s": ps.planning_s,
         "motion_wall_time_s": ps.motion_s, "simulation_wall_time_s": sim_wall,
         "realtime_factor": root.get_time() / sim_wall if sim_wall > 0 else None,

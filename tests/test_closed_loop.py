@@ -193,3 +193,41 @@ def test_with_relook_a_block_pushed_after_the_survey_is_seen_again_before_its_pi
     place = {m.piece: m.release_X_TB for m in state.made if m.kind == "place"}
     for p in ("V", "L"):
         assert check_placement(SOMA[p], place[p], final[p], unit=scenario.unit).ok, p
+
+
+@pytest.mark.slow
+def test_depth_confirms_each_placement_from_the_wrist_view_and_finds_a_block_taken_away(vl):
+    """Depth: every VERIFY is a build check of a wrist view (the plant is not read). The L is
+    taken 10 cm away across the table just as the view that should confirm it is taken: the
+    check sees it missing, a fresh survey finds it where it lies, and the rest is re-planned
+    from there; the V's placement is then confirmed by its own view."""
+    scenario, _ = vl
+    loop = make_closed_loop(scenario, "depth")
+    sim, root = loop.simulator, loop.simulator.get_mutable_context()
+    sim.Initialize()
+    plant = station_plant(loop.station)
+    taken_at = None
+    while root.get_time() < 90.0:
+        sim.AdvanceTo(root.get_time() + 0.02)
+        st, ps = loop.status(root), loop.planner_state(root)
+        if taken_at is None and ps.mode == "VERIFY" and ps.check_phase == "wait":
+            _push(plant, root, "L", [0.0, 0.10, 0.0])
+            taken_at = root.get_time()
+        if st.finished and loop.controller.status(root).done:
+            break
+    sim.AdvanceTo(root.get_time() + 0.5)
+    state = loop.planner_state(root)
+    assert taken_at is not None and state.mode == "DONE", state.timeline
+    first = state.checks[0]
+    assert first["piece"] == "L" and first["verdict"] == "wrong" and first["t"] >= taken_at
+    assert len(state.recoveries) == 1 and state.recoveries[0]["detected"].startswith("L out of place")
+    notes = [n for _, m, n in state.timeline]
+    assert "recovery: a fresh survey of the table" in notes
+    assert [c["verdict"] for c in state.checks[1:]] == ["ok", "ok"]
+    assert [(m.kind, m.piece) for m in state.made] == [("place", "L"), ("place", "L"), ("place", "V")]
+    # The second L was picked where it lay after being taken away (10 cm further along y).
+    assert state.made[1].pickup_X_TG[1, 3] == pytest.approx(state.made[0].pickup_X_TG[1, 3] + 0.10, abs=3e-3)
+    final = _final(loop, root)
+    place = {m.piece: m.release_X_TB for m in state.made if m.kind == "place"}
+    for p in ("V", "L"):
+        assert check_placement(SOMA[p], place[p], final[p], unit=scenario.unit).ok, p

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.trajectories import PiecewisePolynomial
 
-from soma_drake.models.blocks import SIDE_CLEARANCE
+from soma_drake.models.blocks import SIDE_CLEARANCE, collision_boxes
 from soma_drake.core.poses import block_pose
 from soma_drake.motion.collision import CollisionError, MotionChecker
 from soma_drake.motion.timed_motion import Attachment, Phase, TimedMotion
@@ -144,7 +144,9 @@ def test_palm_sweeping_through_a_placed_block_fails_naming_both_and_the_time():
     assert not report.ok
     (f,) = report.failures
     assert f.kind == "collision"
-    assert {f.body_A, f.body_B} == {"gripper::body (palm)", "block_T::block (cube_2)"}
+    # the stub's collision box (a block collides as a few boxes of whole cells, models.blocks.collision_boxes)
+    stub = next(i for i, (lo, hi) in enumerate(collision_boxes(piece.cells)) if tuple(lo) == (1, 1, 0))
+    assert {f.body_A, f.body_B} == {"gripper::body (palm)", f"block_T::block (box_{stub})"}
     # palm bottom at z = 12.5 + 30 mm; the upright stub cube reaches up to 50 mm - SIDE_CLEARANCE (its side faces)
     assert f.distance == pytest.approx(-(0.049975 - 0.0425 - SIDE_CLEARANCE), abs=1e-4)
     # first contact: the palm's front face (x_G + 30 mm) meets the stub cube's back face
@@ -243,11 +245,12 @@ def test_clearances_agree_with_box_distances_and_drakes_collision_checker():
         X_WB = checker.initial_scene["block_T"]
         piece = scenario.piece_set()["T"]
         expected = {}
-        for i, cell in enumerate(piece.cells):
-            c = X_WB[:3, :3] @ ((np.array(cell) + 0.5) * UNIT) + X_WB[:3, 3]
-            d = box_distance(c_palm, g.palm_size, c, [UNIT - 2 * SIDE_CLEARANCE] * 2 + [UNIT * 0.998])
+        for i, (lo, hi) in enumerate(collision_boxes(piece.cells)):
+            c = X_WB[:3, :3] @ ((lo + hi) / 2 * UNIT) + X_WB[:3, 3]
+            size_B = np.append((hi - lo)[:2] * UNIT - 2 * SIDE_CLEARANCE, (hi - lo)[2] * UNIT - 0.002 * UNIT)
+            d = box_distance(c_palm, g.palm_size, c, np.abs(X_WB[:3, :3]) @ size_B)
             if d < checker.config.influence_distance:
-                expected[f"block_T::block (cube_{i})"] = d
+                expected[f"block_T::block (box_{i})"] = d
         got = {(a if "block_T" in a else b): d for (a, b), d in palm.items()}
         assert got and set(got) == set(expected)
         for k in expected:

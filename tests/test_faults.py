@@ -25,7 +25,8 @@ def _station(faults: str, camera: bool = False):
         cam = copy.deepcopy(scenario.cameras["cam_wrist"])
         cam.width, cam.height, cam.rgb, cam.label = 80, 60, False, False
         cameras = {"cam_wrist": cam}
-    scenario = dc.replace(scenario, cameras=cameras).validate()
+    # ideal images: the faults are measured against the rendered frame
+    scenario = dc.replace(scenario, cameras=cameras, camera_noise={}).validate()
     station = make_station(scenario)
     simulator = make_simulator(station, scenario)
     root = simulator.get_mutable_context()

@@ -33,6 +33,7 @@ from soma_drake.core.layout import (DEFAULT_REACH, DEFAULT_TARGET, BlockPose, La
 from soma_drake.core.pieces import DEFAULT_UNIT, SOMA, Piece, PieceSet
 from soma_drake.core.shapes import Shape
 from soma_drake.errors import ConfigError, LayoutError, SomaError
+from soma_drake.perception.sensor_noise import ColorNoiseConfig, DepthNoiseConfig
 from soma_drake.station.faults import FaultConfig, check_faults
 from soma_drake.station.hardware.configs import (DynamixelGripperDriver, GPhoto2Camera, RealSenseCamera,
                                                  ReplayCamera, Robotiq2f85Driver, UrRtdeDriver)
@@ -113,6 +114,15 @@ def _default_directives() -> list[ModelDirective]:
 
 
 @dc.dataclass
+class CameraNoise:
+    """Sensor noise on one simulated camera's images (soma_drake.station.camera_noise):
+    `depth` on its depth image, `color` on its colour image; null = that image ideal."""
+
+    depth: typing.Optional[DepthNoiseConfig] = None
+    color: typing.Optional[ColorNoiseConfig] = None
+
+
+@dc.dataclass
 class Scenario:
     """Everything a station (simulated or real) is built from."""
 
@@ -148,6 +158,10 @@ class Scenario:
     #: Joint and grasp-frame speed limits the trajectories are timed under (UR5e datasheet).
     arm_limits: ArmLimits = dc.field(default_factory=ArmLimits)
     cameras: dict[str, CameraConfig] = dc.field(default_factory=dict)
+    #: Sensor noise per camera name, e.g. `{cam_wrist: {depth: {}, color: {}}}` (the
+    #: D405-like defaults of soma_drake.perception.sensor_noise); a camera not named here
+    #: renders ideal images. Hardware cameras ignore it.
+    camera_noise: dict[str, CameraNoise] = dc.field(default_factory=dict)
     visualization: VisualizationConfig = dc.field(default_factory=VisualizationConfig)
     #: Faults injected into the simulated station (soma_drake.station.faults), by YAML tag:
     #: `[!Nudge {after_release: 2, dx: 0.01}, !Slip {grasp: 1}, !NoiseBurst {camera: cam_wrist}]`.
@@ -313,6 +327,7 @@ class Scenario:
         if self.target_model and (len(self.target_model) != 3 or not _all_finite(self.target_model)):
             raise ConfigError("scenario target_model must be [x, y, yaw] (3 finite numbers) or empty")
         _check_plant_config(self.plant_config)
+        _check_camera_noise(self)
         _check_arm_limits(self.arm_limits)
         _check_simulator_config(self.simulator_config)
         _check_directives(self.directives)
@@ -378,6 +393,48 @@ def _all_finite(values) -> bool:
 def _check_positive(what: str, value: float, *, allow_zero: bool = False) -> None:
     if not (math.isfinite(value) and (value >= 0 if allow_zero else value > 0)):
         raise ConfigError(f"{what} must be a finite number {'>= 0' if allow_zero else '> 0'}, got {value}")
+
+
+def _check_camera_noise_names(scenario: "Scenario") -> None:
+    """At load time: every camera_noise entry names one of the scenario's cameras (a
+    scenario later stripped of its cameras, e.g. for a run without perception, keeps
+    the entries, and they apply to nothing)."""
+    for name in scenario.camera_noise:
+        if name not in scenario.cameras:
+            raise ConfigError(f"scenario camera_noise.{name}: no such camera; the scenario has "
+                              f"{', '.join(sorted(scenario.cameras)) or 'none'}")
+
+
+def _check_camera_noise(scenario: "Scenario") -> None:
+    for name, noise in scenario.camera_noise.items():
+        where = f"scenario camera_noise.{name}"
+        camera = scenario.cameras.get(name)
+        if camera is None:
+            continue
+        if noise.depth is not None:
+            if not camera.depth:
+                raise ConfigError(f"{where}.depth: camera {name!r} renders no depth image")
+            d = noise.depth
+            for f in ("baseline", "disparity_noise", "edge_threshold", "depth_quantum"):
+                v = getattr(d, f)
+                if not (math.isfinite(v) and v >= 0):
+                    raise ConfigError(f"{where}.depth.{f} must be a finite number >= 0, got {v}")
+            for f in ("flying_pixel_probability", "edge_dropout_probability", "dropout_probability"):
+                v = getattr(d, f)
+                if not 0.0 <= v <= 1.0:
+                    raise ConfigError(f"{where}.depth.{f} must be a probability in [0, 1], got {v}")
+        if noise.color is not None:
+            if not camera.rgb:
+                raise ConfigError(f"{where}.color: camera {name!r} renders no colour image")
+            c = noise.color
+            for f in ("exposure_range", "offset_range"):
+                v = getattr(c, f)
+                if len(v) != 2 or not _all_finite(v) or v[0] > v[1]:
+                    raise ConfigError(f"{where}.color.{f} must be [low, high] with low <= high, got {v}")
+            for f in ("white_balance_jitter", "vignetting", "pixel_noise"):
+                v = getattr(c, f)
+                if not (math.isfinite(v) and v >= 0):
+                    raise ConfigError(f"{where}.color.{f} must be a finite number >= 0, got {v}")
 
 
 def _check_plant_config(config: MultibodyPlantConfig) -> None:
@@ -500,6 +557,7 @@ def load_scenario(filename: typing.Union[str, Path, None] = None, scenario_name:
         if tree:
             _check_tree(tree, Scenario, "scenario_text")
             result = _load(data=scenario_text, defaults=result, what="scenario_text")
+    _check_camera_noise_names(result)
     return result.validate()
 
 

@@ -61,6 +61,8 @@ from soma_drake.errors import ConfigError
 from soma_drake.models.blocks import add_blocks
 from soma_drake.models.grippers import TILT_SPEED, add_gripper, finger_joint_names, tilt_joint_names
 from soma_drake.models.paths import MODELS_DIR, PACKAGE_NAME, add_package
+from soma_drake.perception.camera_models import rendered_intrinsics
+from soma_drake.station.camera_noise import ColorNoiseSystem, DepthNoiseSystem
 from soma_drake.station.faults import add_fault_injector, wrap_depth
 from soma_drake.station.scenario import GripperSimDriver, Scenario, Ur5eSimDriver
 
@@ -329,11 +331,23 @@ def _apply_cameras(builder: DiagramBuilder, plant: MultibodyPlant, scene_graph: 
         except RuntimeError as e:
             raise ConfigError(f"scenario cameras.{name}: {' '.join(str(e).split())}") from None
         sensor = builder.GetSubsystemByName(f"rgbd_sensor_{name}")
+        noise = scenario.camera_noise.get(name)
         if camera.rgb:
-            builder.ExportOutput(sensor.color_image_output_port(), f"{name}.rgb_image")
+            rgb = sensor.color_image_output_port()
+            if noise is not None and noise.color is not None:
+                system = builder.AddNamedSystem(f"color_noise_{name}", ColorNoiseSystem(
+                    camera.width, camera.height, noise.color, fps=camera.fps, scenario_seed=scenario.random_seed))
+                builder.Connect(rgb, system.get_input_port())
+                rgb = system.get_output_port()
+            builder.ExportOutput(rgb, f"{name}.rgb_image")
         if camera.depth:
-            builder.ExportOutput(wrap_depth(builder, faults, name, sensor.depth_image_32F_output_port()),
-                                 f"{name}.depth_image")
+            depth = sensor.depth_image_32F_output_port()
+            if noise is not None and noise.depth is not None:
+                system = builder.AddNamedSystem(f"depth_noise_{name}", DepthNoiseSystem(
+                    rendered_intrinsics(camera), noise.depth, fps=camera.fps, scenario_seed=scenario.random_seed))
+                builder.Connect(depth, system.get_input_port())
+                depth = system.get_output_port()
+            builder.ExportOutput(wrap_depth(builder, faults, name, depth), f"{name}.depth_image")
         if camera.label:
             builder.ExportOutput(sensor.label_image_output_port(), f"{name}.label_image")
         builder.ExportOutput(sensor.body_pose_in_world_output_port(), f"{name}.X_WC")

@@ -24,9 +24,15 @@ States (paper §4-§7 as a loop, issue 10):
                   MotionController (`motions` output, a MotionBatch); waits for it to play
   VERIFY          once the move has played (the arm has retreated), looks at the block:
                   within 2 mm / 2 deg of the pose the move put it in (up to the piece's
-                  symmetries), the next move; else RECOVER. The look reads the plant in
-                  both modes: a wrist view of the build is not built yet
-  RECOVER         re-plans the rest from the partial build (`core.partial_build`): correct
+                  symmetries), the next move; else RECOVER. Ground truth reads the
+                  plant; depth takes a wrist view from where the move ended (and, when
+                  the block is hidden there, from above it) and compares it with the
+                  expected build (`perception.build_check`): a block seen out of place
+                  goes to RECOVER, one the view cannot see is recorded as unconfirmed
+  RECOVER         depth: first a fresh survey of the table (a block knocked or dropped
+                  out of the build is found where it lies; one out of place inside the
+                  build cannot be told from its neighbours by depth: FAILED, saying so);
+                  then re-plans the rest from the partial build (`core.partial_build`): correct
                   pieces kept, the first misplaced one re-placed where it lies after the
                   blocks placed later are taken out onto free spots, the loose ones planned
                   from where they lie now; a block that stays wrong after
@@ -127,6 +133,10 @@ class _State(_Immutable):
     detections: Detections | None = None  # what the survey saw
     looked: int = -1  # the move (index) whose block was looked at again (relook)
     look_phase: str = ""
+    check_phase: str = ""  # depth VERIFY: "", "wait", "move", "still", "wait_again"
+    checks: tuple = ()  # build checks from the wrist view (dicts)
+    resurvey: bool = False  # depth RECOVER: a fresh survey is under way, RECOVER follows it
+    wrong: tuple = ()  # pieces the last build check saw out of place
     layout: Layout | None = None
     homed: bool = False
     timeline: tuple = ()  # (t, state, note)
@@ -143,10 +153,10 @@ class PlannerSystem(LeafSystem):
     """The closed loop's planner state machine (see the module docstring).
 
     `block_bodies` maps each piece to the body index of its block in the station plant
-    (the `body_poses` input is indexed by body). `perception` is "ground_truth" (blocks
-    from the plant) or "depth" (the loose blocks from the `detections` input after a
-    survey; placements are confirmed from the plant, which a wrist view of the build does
-    not yet do). The target shape is the scenario's."""
+    (the `body_poses` input is indexed by body; read in ground-truth mode only).
+    `perception` is "ground_truth" (blocks from the plant) or "depth" (the loose blocks
+    from the `detections` input after a survey, each placement confirmed by a build check
+    of a wrist view, `perception.build_check`; the plant is never read)."""
 
     def __init__(self, scenario, block_bodies: Mapping[str, int], *, perception: str = "ground_truth",
                  strategy: str = "first", period: float = 0.02, settle: float = 0.0,
@@ -185,6 +195,7 @@ class PlannerSystem(LeafSystem):
         self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
         self.DeclareAbstractInputPort("detections", AbstractValue.Make(Detections()))
         self.DeclareAbstractInputPort("capture_done", AbstractValue.Make(0))
+        self.DeclareAbstractInputPort("views", AbstractValue.Make(()))
         self._state = self.DeclareAbstractState(AbstractValue.Make(_State(end=self.mm.start())))
         on_state = {self.all_state_ticket()}
         self.DeclareAbstractOutputPort("motions", lambda: AbstractValue.Make(MotionBatch()),
@@ -241,12 +252,13 @@ class PlannerSystem(LeafSystem):
     def _scene(self, context, s: _State) -> dict[str, np.ndarray]:
         """piece -> X_TB the planner believes now: the plant's poses (ground truth), or the
         detected loose blocks and the placed ones where they were confirmed (depth)."""
-        truth = self._truth(context)
         if self.perception == "ground_truth" or s.layout is None:
-            return truth
+            return self._truth(context)
         scene = {b.piece: b.X_TB(self.pieces[b.piece], self.unit) for b in s.layout.blocks}
-        for p in s.placed:
-            scene[p] = truth[p]  # placements are confirmed from the plant (see the class doc)
+        if s.plan is not None:
+            place = planned_placements(s.plan)
+            for p in s.placed:  # placed blocks where the plan put them, as the wrist view confirmed
+                scene[p] = np.asarray(place[p].release_X_TB, float)
         return scene
 
     # ---- the update: one step of the state machine ---------------------------------------
@@ -356,7 +368,8 @@ class PlannerSystem(LeafSystem):
                 return s
             name = s.survey[0][0]
             fresh = name == "overview" or s.survey_fresh
-            request = CaptureRequest(s.capture.serial + 1, fresh, tuple(self.pieces.names), name)
+            expected = tuple(p for p in self.pieces.names if p not in s.placed or p in s.wrong)
+            request = CaptureRequest(s.capture.serial + 1, fresh, expected, name)
             return dc.replace(s, capture=request, survey_phase="wait", wait_until=t, survey_fresh=False)
         # wait for the detections of this capture
         if self.GetInputPort("capture_done").Eval(context) != s.capture.serial:
@@ -373,6 +386,8 @@ class PlannerSystem(LeafSystem):
             s = dc.replace(s, survey_fresh=True)
         if rest:
             return dc.replace(s, survey=rest, survey_phase="move")
+        if s.resurvey:
+            return self._resurveyed(context, s, t, det)
         missing = sorted(set(self.pieces.names) - {b.piece for b in det.blocks})
         if missing:
             raise PlanningError(f"survey: blocks {', '.join(missing)} not detected "
@@ -387,6 +402,25 @@ class PlannerSystem(LeafSystem):
         s = self._hand_over(dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w), [motion],
                             self._scene(context, s), t)
         return self._go(s, "PLAN", t, f"{len(layout.blocks)} blocks detected in {s.capture.serial} views")
+
+    def _resurveyed(self, context, s: _State, t: float, det: Detections) -> _State:
+        """The fresh survey of a depth recovery is in: the loose blocks where they lie now
+        (detections over the build's footprint are the build, not loose blocks), the ones
+        not seen again where they were; then RECOVER."""
+        base = self.scenario.layout()
+        intact = set(s.placed) - set(s.wrong)
+        seen = {b.piece: b for b in det.blocks
+                if b.piece not in intact and not self._in_build_area(b.X_TB(self.pieces, self.unit), margin=0.0)}
+        kept = [b for b in (s.layout.blocks if s.layout is not None else ())
+                if b.piece not in seen and b.piece not in s.placed]
+        layout = Layout(tuple(b.block_pose() for b in seen.values()) + tuple(kept), base.target_x, base.target_y,
+                        base.target_yaw, base.unit)
+        s = dc.replace(s, layout=layout, survey_phase="done", detections=det)
+        w = time.perf_counter()
+        motion = self.mm.joint_move(self.mm.q_home, s.end, kind="survey", label="survey done")
+        s = self._hand_over(dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w), [motion],
+                            self._scene(context, s), t)
+        return self._go(s, "RECOVER", t, f"fresh survey: {', '.join(sorted(seen)) or 'no'} loose blocks seen")
 
     # ---- EXECUTE ------------------------------------------------------------------------
     def _execute(self, context, s: _State, t: float) -> _State:
@@ -424,13 +458,15 @@ class PlannerSystem(LeafSystem):
         s = self._hand_over(s, [motion], scene, t)
         return dc.replace(s, current=move, queue=s.queue[1:], made=s.made + (move,))
 
-    def _in_build_area(self, X_TB: np.ndarray) -> bool:
-        """True when a block at X_TB lies over the target's footprint grown by one unit."""
+    def _in_build_area(self, X_TB: np.ndarray, margin: float | None = None) -> bool:
+        """True when a block at X_TB lies over the target's footprint grown by `margin`
+        (default one unit)."""
         lay = self.scenario.layout()
         X_TS = lay.X_TS(self.shape.extent)
         p = np.linalg.inv(X_TS) @ np.append(np.asarray(X_TB, float)[:3, 3], 1.0)
         ex, ey = self.shape.extent[0] * self.unit, self.shape.extent[1] * self.unit
-        return -self.unit <= p[0] <= ex + self.unit and -self.unit <= p[1] <= ey + self.unit
+        m = self.unit if margin is None else margin
+        return -m <= p[0] <= ex + m and -m <= p[1] <= ey + m
 
     def _look(self, context, s: _State, t: float, move: Move, scene) -> _State:
         """Depth, with `relook`: before a pickup from the table, the arm stops above the block
@@ -484,6 +520,8 @@ class PlannerSystem(LeafSystem):
         if t < s.wait_until:
             return s
         move = s.current
+        if self.perception == "depth":
+            return self._verify_by_view(context, s, t, move)
         w = time.perf_counter()
         X = self._truth(context)[move.piece]
         chk = check_placement(self.pieces[move.piece], move.release_X_TB, X, self._centres[move.piece], unit=self.unit,
@@ -499,8 +537,75 @@ class PlannerSystem(LeafSystem):
                                              f"{math.degrees(chk.angle_error):.2f} deg")
         return self._go(s, "RECOVER", t, f"after move {len(s.made)}: {chk.describe()}", error=chk.describe())
 
+    def _believed(self, s: _State, move: Move) -> dict[str, np.ndarray]:
+        """piece -> X_TB of the blocks that should stand in the build (and the one the
+        move just put down), as the plan placed them."""
+        place = planned_placements(s.plan)
+        out = {p: np.asarray(place[p].release_X_TB, float) for p in s.placed if p != move.piece}
+        out[move.piece] = np.asarray(move.release_X_TB, float)
+        return out
+
+    def _verify_by_view(self, context, s: _State, t: float, move: Move) -> _State:
+        """Depth VERIFY: a build check of a wrist view (see the module docstring)."""
+        if s.check_phase in ("", "still"):
+            if s.check_phase == "still" and not self._controller_idle(context, s):
+                return s
+            request = CaptureRequest(s.capture.serial + 1, True, (), f"check {move.piece}")
+            return dc.replace(s, capture=request, check_phase="wait" if s.check_phase == "" else "wait_again",
+                              wait_until=t)
+        if s.check_phase == "move":
+            return s  # unreachable: "move" hands over and goes to "still" at once
+        if self.GetInputPort("capture_done").Eval(context) != s.capture.serial:
+            if t - s.wait_until > self._detection_timeout:
+                raise PlanningError(f"check of {move.piece}: no wrist view {self._detection_timeout:.1f} s after "
+                                    "the capture")
+            return s
+        from soma_drake.perception.build_check import check_build
+
+        w = time.perf_counter()
+        views = self.GetInputPort("views").Eval(context)
+        believed = self._believed(s, move)
+        chk = check_build(views[-1], self.pieces, believed, self.unit) if views else None
+        dt = time.perf_counter() - w
+        verdict = chk.verdict(move.piece) if chk is not None else "unseen"
+        s = dc.replace(s, perception_s=s.perception_s + dt)
+        if verdict == "unseen" and s.check_phase == "wait":
+            # Hidden from where the move ended (under the fingers): look from above it.
+            from soma_drake.perception.views import look_at_pose
+            p = np.asarray(move.release_X_TB, float)[:3, 3]
+            X_TC = look_at_pose([p[0], p[1], 0.0], self._closeup_height)
+            w = time.perf_counter()
+            q = survey_joints(self.mm, RigidTransform(np.asarray(X_TC, float)), self._X_GC, s.end.q)
+            motion = self.mm.joint_move(q, s.end, kind="survey", label=f"check {move.piece}")
+            s = dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w, check_phase="still")
+            return self._hand_over(s, [motion], self._scene(context, s), t)
+        record = {"t": round(t, 4), "piece": move.piece, "verdict": verdict,
+                  "blocks": [dc.asdict(b) for b in chk.blocks] if chk is not None else [],
+                  "regions": list(chk.regions) if chk is not None else [], "time_ms": 1e3 * dt}
+        wrong = tuple(b.piece for b in chk.blocks if b.verdict == "wrong") if chk is not None else ()
+        s = dc.replace(s, check_phase="", checks=s.checks + (record,), current=None)
+        if not wrong:
+            placed = s.placed + ((move.piece,) if move.kind == "place" and move.piece not in s.placed else ())
+            layout = s.layout
+            if move.release_pose is not None and layout is not None:  # put down on a table spot
+                layout = layout.with_block(move.release_pose)
+            s = dc.replace(s, placed=placed, layout=layout)
+            seen = next(b for b in chk.blocks if b.piece == move.piece).visible_px if chk is not None else 0
+            note = (f"{move.piece} as planned in the wrist view ({seen} px)" if verdict == "ok" else
+                    f"{move.piece} not seen by the wrist view: unconfirmed")
+            return self._go(s, "EXECUTE", t, note)
+        if move.kind == "place" and move.piece not in s.placed:
+            s = dc.replace(s, placed=s.placed + (move.piece,))
+        first = wrong[0]
+        err = f"{first} out of place in the wrist view ({chk.describe()})"
+        return self._go(s, "RECOVER", t, f"after move {len(s.made)}: {err}", error=err, wrong=wrong)
+
     # ---- RECOVER ------------------------------------------------------------------------
     def _recover(self, context, s: _State, t: float) -> _State:
+        if self.perception == "depth" and not s.resurvey:
+            # A fresh survey first: where are the blocks the check saw out of place?
+            return self._go(s, "SURVEY_BLOCKS", t, "recovery: a fresh survey of the table", resurvey=True,
+                            survey=None, survey_phase="")
         w0 = time.perf_counter()
         scene = self._scene(context, s)
         plan = s.plan
@@ -511,6 +616,15 @@ class PlannerSystem(LeafSystem):
         counts[culprit] = counts.get(culprit, 0) + 1
         if counts[culprit] > self._max_recoveries:
             raise PlanningError(f"recovery: {culprit} still wrong after {self._max_recoveries} recoveries ({s.error})")
+        if self.perception == "depth":
+            found = {b.piece for b in s.layout.blocks} if s.layout is not None else set()
+            lost = [p for p in s.wrong if p not in found]
+            if lost:
+                raise PlanningError(f"recovery: {', '.join(lost)} out of place in the build (wrist view) and not "
+                                    "found on the table; depth cannot tell a block inside the build from its "
+                                    "neighbours")
+            placed_now = {p: X for p, X in placed_now.items() if p not in s.wrong}
+            scene = {p: X for p, X in scene.items() if p in placed_now or p in found}
         loose = self._loose_layout({p: X for p, X in scene.items() if p not in placed_now}, (), s.layout or plan.layout)
         rec = replan_from_partial(plan, placed_now, loose, self._centres, position_tolerance=self._tol[0],
                                   angle_tolerance=self._tol[1])
@@ -520,7 +634,7 @@ class PlannerSystem(LeafSystem):
                 "taken_out": list(rec.taken_out), "moves": len(rec.moves), "planning_ms": 1e3 * dt}
         s = dc.replace(s, queue=rec.moves, placed=placed, n_planned=len(s.made) + len(rec.moves),
                        recoveries=s.recoveries + (info,), attempts=tuple(counts.items()), error="",
-                       planning_s=s.planning_s + dt)
+                       planning_s=s.planning_s + dt, resurvey=False, wrong=())
         return self._go(s, "EXECUTE", t, rec.describe())
 
 

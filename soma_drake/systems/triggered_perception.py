@@ -12,7 +12,9 @@ detector, ports and output, and adds:
     indices the renderer labels them with) are dropped from the depth image, as a robot
     self-filter does from its model;
   * output `capture_done` (int): the serial of the last capture processed, so the planner
-    knows the `detections` output answers its request.
+    knows the `detections` output answers its request;
+  * output `views` (tuple of `perception.camera.View`): the views those detections fused,
+    the last one the newest (robot pixels removed): the planner's build check reads it.
 """
 
 from __future__ import annotations
@@ -53,6 +55,10 @@ class TriggeredPerception(PerceptionSystem):
         self.DeclareAbstractOutputPort("capture_done", lambda: AbstractValue.Make(0),
                                        lambda context, output: output.set_value(
                                            context.get_abstract_state(self._done).get_value()),
+                                       prerequisites_of_calc={self.all_state_ticket()})
+        self.DeclareAbstractOutputPort("views", lambda: AbstractValue.Make(()),
+                                       lambda context, output: output.set_value(
+                                           context.get_abstract_state(self._state).get_value()[0]),
                                        prerequisites_of_calc={self.all_state_ticket()})
 
     def _capture(self, context, state):

@@ -1,0 +1,94 @@
+"""The wrist-view build check (soma_drake.perception.build_check), on rendered, noisy depth
+of a partial cube build: the plan's first four blocks at their planned poses, seen from
+above and obliquely as the closed loop sees them. The truth here is the rendered scene,
+independent of the expected scene the check ray-casts."""
+
+import dataclasses as dc
+import math
+
+import numpy as np
+import pytest
+
+from soma_drake.core.partial_build import planned_placements
+from soma_drake.core.pieces import DEFAULT_UNIT, SOMA
+from soma_drake.core.planner import plan_assembly
+from soma_drake.perception.build_check import check_build
+from soma_drake.perception.render_scene import RenderScene, SceneBlock, wrist_camera_config
+from soma_drake.perception.sensor_noise import DepthNoiseConfig, apply_depth_noise
+from soma_drake.perception.views import look_at_pose
+from soma_drake.station.scenario import load_scenario
+
+U = DEFAULT_UNIT
+
+
+@pytest.fixture(scope="module")
+def build():
+    scenario = load_scenario(None, "default")
+    plan = plan_assembly(scenario.shape(), scenario.layout(), "2dof")
+    place = planned_placements(plan)
+    order = list(plan.sequence)[:4]
+    placed = {p: np.asarray(place[p].release_X_TB, float) for p in order}
+    lay = scenario.layout()
+    c = [lay.target_x, lay.target_y, 0.0]
+    poses = {"above": look_at_pose(c, 0.30), "oblique": look_at_pose(c, 0.25, tilt=math.radians(30)),
+             "oblique, turned": look_at_pose(c, 0.25, yaw=1.5, tilt=math.radians(30))}
+    return placed, order[-1], poses
+
+
+def _view(blocks, X_TC, seed=0):
+    v = RenderScene([SceneBlock(SOMA[p], X) for p, X in blocks.items()]).render(wrist_camera_config(), X_TC)
+    return dc.replace(v, depth=apply_depth_noise(v.depth, v.intrinsics, DepthNoiseConfig(seed=seed)))
+
+
+def _moved(blocks, piece, dx=0.0, dy=0.0, dz=0.0, dyaw=0.0):
+    """The block turned by dyaw about its centre and moved by (dx, dy, dz)."""
+    out = dict(blocks)
+    X = out[piece].copy()
+    centre = X[:3, :3] @ np.full(3, U / 2) + X[:3, 3]
+    c, s = math.cos(dyaw), math.sin(dyaw)
+    X[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]) @ X[:3, :3]
+    X[:3, 3] = centre - X[:3, :3] @ np.full(3, U / 2) + [dx, dy, dz]
+    out[piece] = X
+    return out
+
+
+@pytest.mark.parametrize("pose", ["above", "oblique", "oblique, turned"])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_build_as_planned_is_never_called_wrong(build, pose, seed):
+    placed, last, poses = build
+    chk = check_build(_view(placed, poses[pose], seed), SOMA, placed, U)
+    assert chk.ok, chk.describe()
+    assert chk.verdict(last) == "ok"  # the block just placed is on top: seen and confirmed
+    assert all(b.verdict in ("ok", "unseen") for b in chk.blocks)
+
+
+@pytest.mark.parametrize("pose", ["above", "oblique"])
+def test_within_the_tolerance_is_in_place(build, pose):
+    placed, last, poses = build
+    for dx, dy in ((0.001, 0.0), (0.0, -0.001), (-0.001, 0.001)):
+        chk = check_build(_view(_moved(placed, last, dx, dy), poses[pose], 3), SOMA, placed, U)
+        assert chk.verdict(last) == "ok", (dx, dy, chk.describe())
+
+
+@pytest.mark.parametrize("pose, change", [(p, c) for p in ("above", "oblique", "oblique, turned")
+                                           for c in ("y+4", "y-4", "x-4", "missing", "lifted 3", "turned 6")
+                                           # one view is blind to moves it sees no face of:
+                                           # from here the V's +y face and its turn
+                                           if (p, c) not in (("oblique, turned", "y+4"), ("oblique, turned", "turned 6"))])
+def test_a_block_off_its_place_is_wrong_and_only_it(build, pose, change):
+    placed, last, poses = build
+    truth = {"y+4": _moved(placed, last, dy=0.004), "y-4": _moved(placed, last, dy=-0.004),
+             "x-4": _moved(placed, last, dx=-0.004), "lifted 3": _moved(placed, last, dz=0.003),
+             "turned 6": _moved(placed, last, dyaw=math.radians(6)),
+             "missing": {p: X for p, X in placed.items() if p != last}}[change]
+    chk = check_build(_view(truth, poses[pose], 5), SOMA, placed, U)
+    assert chk.verdict(last) == "wrong", chk.describe()
+    assert [b.piece for b in chk.blocks if b.verdict == "wrong"] == [last], chk.describe()
+
+
+def test_no_believed_blocks_and_a_view_that_misses_the_build(build):
+    placed, _, poses = build
+    assert check_build(_view(placed, poses["above"]), SOMA, {}, U).blocks == ()
+    away = look_at_pose([0.1, 0.35, 0.0], 0.25)  # the other side of the table
+    chk = check_build(_view(placed, away), SOMA, placed, U)
+    assert chk.ok and all(b.verdict == "unseen" for b in chk.blocks)

@@ -32,6 +32,7 @@ from soma_drake.perception.refine import fit_planar_pose
 from soma_drake.perception.results import BlockDetection, Detections, PerceptionIssue
 from soma_drake.perception.templates import (Template, TemplateLibrary, match_heights,
                                              template_edges, template_library)
+from soma_drake.perception.tilted_pose import TiltedPoseConfig, merge_tilted, tilted_area
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +65,11 @@ class DepthDetectorConfig:
     drop_unexplained_px: int = 120     # a candidate among others is dropped above this
     # Process-wide: glibc malloc keeps freed memory for reuse (`retain_freed_memory`).
     retain_freed_memory: bool = True
+    # A block that does not lie flat gets a 6-DoF fit (`perception.tilted_pose`; Open3D is
+    # imported on the first one). A segment no piece explains is taken for a tilted block
+    # (touching another) when its tilted top surface is at least this many unit faces.
+    tilted: TiltedPoseConfig = field(default_factory=TiltedPoseConfig)
+    min_tilted_faces: float = 0.5
 
 
 @dataclass
@@ -236,11 +242,11 @@ class DepthBlockDetector:
         if top.sum() > 20:
             off = np.abs(z[top] - lvl[top] * u) > 0.25 * u
             if off.mean() > cfg.not_flat_fraction:
-                return PerceptionIssue("not_flat", f"view {geom.view.name!r}: the object at "
-                                       f"({centre[0]:.3f}, {centre[1]:.3f}) is not lying flat "
-                                       f"(its top faces are tilted)", *centre)
+                return self._not_flat(seg, geom, centre, "its top faces are tilted")
         if np.any(np.abs(size - n) > cfg.extent_tolerance) or np.any(n < 1) \
                 or np.any(n > self.library.max_extent):
+            if self._tilted_surface(seg):
+                return self._not_flat(seg, geom, centre, "it has tilted faces and touches another object")
             return self._unmatched(geom, centre, size, None, "its footprint "
                                    f"{size[0]:.2f} x {size[1]:.2f} units is no piece's")
         half = (hi - lo) / 2
@@ -253,6 +259,8 @@ class DepthBlockDetector:
             color_piece = self.color_classifier(geom.view, seg.u, seg.v)
         match = match_heights(heights, self.library)
         if not match.best or match.mismatches > cfg.max_mismatch * max(match.observed, 1):
+            if self._tilted_surface(seg):
+                return self._not_flat(seg, geom, centre, "it has tilted faces and touches another object")
             return self._unmatched(geom, centre, size, heights, "its heights match no piece")
         best = match.best
         if color_piece is not None and len({t.piece.name for t in best}) > 1:
@@ -309,6 +317,27 @@ class DepthBlockDetector:
         # Candidates are in one box frame: the yaw of the first serves them all.
         best = tuple(e[0] for e in explained)
         return _ViewBlock(best, x, y, th, cov, match.confidence, npts, color_piece, geom)
+
+    def _tilted_surface(self, seg: Segment) -> bool:
+        """True when the segment shows a tilted top surface of at least
+        `min_tilted_faces` unit faces (a block leaning on the one it touches)."""
+        cfg = self.config
+        return tilted_area(seg.points, cfg.unit, cfg.heightmap.grid) >= cfg.min_tilted_faces * cfg.unit ** 2
+
+    def _not_flat(self, seg: Segment, geom: ViewGeometry, centre, why: str) -> PerceptionIssue:
+        """The `not_flat` issue of a segment, with its 6-DoF fit when enabled."""
+        cfg = self.config
+        where = f"view {geom.view.name!r}: the object at ({centre[0]:.3f}, {centre[1]:.3f}) is not lying flat ({why})"
+        if not cfg.tilted.enabled:
+            return PerceptionIssue("not_flat", where, *centre)
+        from soma_drake.perception.tilted_pose import fit_tilted_block   # Open3D on first use
+        fit = fit_tilted_block(geom, seg.points, self.pieces, cfg.unit, cfg.tilted)
+        x, y = centre
+        if fit.X_TB is not None:
+            c = self.pieces[fit.piece].cells_array
+            p = ((c + 0.5).mean(axis=0) * cfg.unit) @ fit.X_TB[:3, :3].T + fit.X_TB[:3, 3]
+            x, y = float(p[0]), float(p[1])
+        return PerceptionIssue("not_flat", f"{where}; 6-DoF fit: {fit.summary()}", x, y, pose_3d=fit)
 
     def _outline_explained(self, t: Template, x: float, y: float, yaw: float, seg: Segment,
                            geom: ViewGeometry) -> tuple[int, float, str]:
@@ -609,10 +638,17 @@ class DepthBlockDetector:
                     math.hypot(b.x - i.x, b.y - i.y) < 0.3 * u for b in blocks):
                 continue
             out.append(i)
-        # The same problem seen in several views is one issue.
+        # The same problem seen in several views is one issue (a tilted block: the
+        # views' fits merged, `tilted_pose.merge_tilted`).
         merged: list[PerceptionIssue] = []
         for i in out:
-            if any(j.kind == i.kind and math.hypot(j.x - i.x, j.y - i.y) < 1.5 * u for j in merged):
-                continue
-            merged.append(i)
+            for k, j in enumerate(merged):
+                if j.kind == i.kind and math.hypot(j.x - i.x, j.y - i.y) < 1.5 * u:
+                    if i.kind == "not_flat" and i.pose_3d is not None and j.pose_3d is not None:
+                        best = merge_tilted(j.pose_3d, i.pose_3d, self.pieces, u, self.config.tilted)
+                        keep = j if best.view == j.pose_3d.view else i
+                        merged[k] = PerceptionIssue(keep.kind, keep.message, keep.x, keep.y, pose_3d=best)
+                    break
+            else:
+                merged.append(i)
         return merged

@@ -51,14 +51,66 @@ class BlockDetection:
                          bool(self.ambiguous))
 
 
+#: `TiltedBlockPose.status` values: a pose to act on, one of several that fit as well,
+#: and a fit too poor to trust (its pose is withheld).
+TILTED_STATUSES = ("ok", "ambiguous", "poor_fit")
+
+
+@dataclass(frozen=True, eq=False)
+class TiltedBlockPose:
+    """The full 6-DoF pose of a block that does not lie flat (`perception.tilted_pose`).
+
+    `X_TB` (4x4, table frame; `X_WB(X_WT)` in the world) is set when `status` is "ok"
+    or "ambiguous" (then `alternatives` holds the other (piece, X_TB) that fit as well);
+    for "poor_fit" it is None and `best_guess` holds the rejected fit, for diagnosis
+    only. Fit quality: `fit_rmse` (m, point-to-plane residual of the observed points the
+    model explains), `coverage` (the part of the observed tilted-face points the model
+    explains), `see_through` (the part of the model's predicted visible pixels where the
+    view measures a surface behind it: model in front of the measured surface).
+    """
+
+    status: str
+    piece: str | None
+    X_TB: np.ndarray | None
+    fit_rmse: float = float("nan")
+    coverage: float = 0.0
+    see_through: float = 1.0
+    points: int = 0                   # observed points used
+    alternatives: tuple[tuple[str, np.ndarray], ...] = ()
+    best_guess: tuple[str, np.ndarray] | None = None
+    message: str = ""
+    view: str = ""
+    time_s: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    def summary(self) -> str:
+        """One line: status, piece, fit quality."""
+        what = self.piece if self.X_TB is not None else "pose withheld"
+        text = (f"{self.status} ({what}; rmse {self.fit_rmse * 1000:.2f} mm, coverage {self.coverage:.0%}, "
+                f"see-through {self.see_through:.1%})")
+        return f"{text}: {self.message}" if self.message else text
+
+    def X_WB(self, X_WT: np.ndarray) -> np.ndarray | None:
+        """The pose in the world for a table at X_WT (None when withheld)."""
+        return None if self.X_TB is None else np.asarray(X_WT, dtype=float) @ self.X_TB
+
+
 @dataclass(frozen=True)
 class PerceptionIssue:
-    """Something perception saw but could not turn into a trustworthy block."""
+    """Something perception saw but could not turn into a trustworthy block.
+
+    A `not_flat` issue carries the block's 6-DoF fit in `pose_3d` (a `TiltedBlockPose`)
+    when the detector's `tilted.enabled` is on.
+    """
 
     kind: str
     message: str
     x: float = float("nan")
     y: float = float("nan")
+    pose_3d: TiltedBlockPose | None = field(default=None, compare=False)
 
 
 @dataclass(frozen=True)
@@ -74,6 +126,10 @@ class Detections:
 
     def issue_kinds(self) -> set[str]:
         return {i.kind for i in self.issues}
+
+    def tilted(self) -> tuple[TiltedBlockPose, ...]:
+        """The 6-DoF fits of the `not_flat` blocks (every status)."""
+        return tuple(i.pose_3d for i in self.issues if i.kind == "not_flat" and i.pose_3d is not None)
 
     def layout(self, **layout_options) -> Layout:
         """A planner `Layout` of the detected blocks (target pose from the options)."""

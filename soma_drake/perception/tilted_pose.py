@@ -59,17 +59,22 @@ class TiltedPoseConfig:
     normal_radius: float = 0.004       # neighbourhood of the observed normals
     flat_angle_deg: float = 10.0       # normals this close to vertical/horizontal
     edge_angle_deg: float = 8.0        # normals at two scales differing more: an edge point
+    max_incidence_deg: float = 75.0    # points on faces seen more obliquely are not fitted
     coarse_distance: float = 0.008     # ICP correspondence gate, first stage
     fine_distance: float = 0.003       # and refinement
     coarse_iterations: int = 12
     fine_iterations: int = 60
-    refine_top: int = 5                # candidates refined after the coarse stage
+    refine_top: int = 6                # candidates refined after the coarse stage, at least
+    refine_fraction: float = 0.5       # and the best of every piece this close to the best
+    refine_per_piece: int = 2
     min_area_ratio: float = 0.6        # a model showing less tilted area than this is skipped
     min_tilted_points: int = 40
     min_coverage: float = 0.9          # of the observed tilted-face points explained
     max_see_through: float = 0.03      # of the model's visible pixels
     max_rmse: float = 0.0015
     max_below_table: float = 0.003
+    max_float: float = 0.004           # a block higher above the table must rest on something seen
+    support_radius: float = 0.006
     surface_tolerance: float = 0.0025  # a point this close to the model is explained
     weak_ratio: float = 0.05           # a translation constrained this much less is free
     slide_range: float = 0.006         # searched along a free direction, both ways
@@ -157,6 +162,7 @@ def visible_samples(piece: Piece, X_TB: np.ndarray, cam_T: np.ndarray, unit: flo
     return p[keep], nrm[keep]
 
 
+@lru_cache(maxsize=64)
 def symmetries(piece: Piece, unit: float) -> tuple[np.ndarray, ...]:
     """X_BB' of every rotation mapping the piece's cubes onto themselves (identity first)."""
     return tuple(placement_pose(piece, l, (0, 0, 0), unit) for l in piece.equivalent_labels(1))
@@ -265,7 +271,7 @@ def _block_frame(p: np.ndarray, nrm: np.ndarray, tilted: np.ndarray, sin_tol: fl
     return np.column_stack([n2, np.cross(n1, n2), n1])
 
 
-@dataclass
+@dataclass(eq=False)
 class _Fit:
     piece: Piece
     X_TB: np.ndarray
@@ -382,12 +388,17 @@ def fit_tilted_block(geom, points: np.ndarray, pieces: PieceSet, unit: float,
     F = _block_frame(p, nrm, tilted, s_tol, rng)
     if F is None:
         return result("poor_fit", message="no face direction found in the tilted points", n=len(p))
-    keep = ~flat_top
+    # Faces seen at a grazing angle have their depth noise along the face: left out.
+    ray = p - cam
+    ray /= np.linalg.norm(ray, axis=1)[:, None]
+    grazing = np.abs(np.einsum("ij,ij->i", ray, nrm)) < math.cos(math.radians(cfg.max_incidence_deg))
+    keep = ~flat_top & ~grazing
     source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p[keep]))
     coarse_source = source.voxel_down_sample(cfg.coarse_voxel)
     log.debug("tilted fit: %d points, %d in the coarse stage", len(source.points), len(coarse_source.points))
     obs_tilted = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p[tilted]))
     c_obs = p[tilted].mean(axis=0)
+    all_points = p
     # Surface area of the observed tilted faces: a voxel grid holds ~ area (|nx|+|ny|+|nz|) / voxel^2
     # points of a plane with normal n.
     area_obs = float(np.sum(cfg.voxel ** 2 / np.abs(nrm[tilted]).sum(axis=1)))
@@ -423,7 +434,22 @@ def fit_tilted_block(geom, points: np.ndarray, pieces: PieceSet, unit: float,
 
     # Refine the best, then check each against the depth image.
     fits: list[_Fit] = []
-    for f in coarse[:cfg.refine_top]:
+    # The best few distinct coarse fits, the best of every piece among them first (a
+    # smaller piece can explain the same points when a cube of the larger one is hidden).
+    picked: list[_Fit] = []
+    for f in coarse:
+        if any(g.piece.name == f.piece.name and _same(f, g, unit, cfg, 2.0) for g in picked):
+            continue
+        picked.append(f)
+    per_piece: dict[str, int] = {}
+    chosen = []
+    for f in picked:
+        k = per_piece.get(f.piece.name, 0)
+        if k < cfg.refine_per_piece and f.fitness >= cfg.refine_fraction * coarse[0].fitness:
+            chosen.append(f)
+            per_piece[f.piece.name] = k + 1
+    chosen += [f for f in picked if f not in chosen][:max(cfg.refine_top - len(chosen), 0)]
+    for f in chosen:
         X = f.X_TB
         for _ in range(2):                     # visibility follows the pose
             out = _icp(source, f.piece, X, cam, unit, cfg.model_spacing, cfg.fine_distance,
@@ -476,6 +502,8 @@ def fit_tilted_block(geom, points: np.ndarray, pieces: PieceSet, unit: float,
             problems.append(f"rmse {fit.rmse * 1000:.2f} mm")
         if fit.below > cfg.max_below_table:
             problems.append(f"reaches {fit.below * 1000:.1f} mm into the table")
+        elif -fit.below > cfg.max_float and not _supported(f.piece, fit.X_TB, all_points, unit, cfg):
+            problems.append(f"floats {-fit.below * 1000:.0f} mm above the table with nothing seen under it")
         fit.passed = not problems
         log.debug("tilted fit %s: coverage %.3f, see-through %.3f, rmse %.2f mm, below %.1f mm, "
                   "fitness %.2f", f.piece.name, fit.coverage, fit.see_through, fit.rmse * 1e3,
@@ -502,12 +530,29 @@ def fit_tilted_block(geom, points: np.ndarray, pieces: PieceSet, unit: float,
     return result("ok", best, n=len(p))
 
 
+def _supported(piece: Piece, X_TB: np.ndarray, points: np.ndarray, unit: float,
+               cfg: TiltedPoseConfig) -> bool:
+    """A block above the table rests on something: observed points that are not its
+    own surface lie within `support_radius` of its lowest corner."""
+    c = (piece.cells_array[:, None, :] + _CORNERS[None]).reshape(-1, 3) * unit @ X_TB[:3, :3].T + X_TB[:3, 3]
+    low = c[c[:, 2] < c[:, 2].min() + 0.001]
+    near = np.linalg.norm(points[:, None, :] - low[None], axis=2).min(axis=1) < cfg.support_radius
+    if not near.any():
+        return False
+    q = points[near] - X_TB[:3, 3]
+    q = q @ X_TB[:3, :3] / unit                      # in B, units
+    cubes = piece.cells_array.astype(float)
+    inside = np.maximum(cubes[None] - q[:, None], q[:, None] - cubes[None] - 1).max(axis=2)  # < 0 inside
+    off_surface = np.abs(inside).min(axis=1) * unit > cfg.surface_tolerance
+    return bool(np.count_nonzero(off_surface) >= 3)
+
+
 def _below_table(piece: Piece, X_TB: np.ndarray, unit: float) -> float:
     """How far (m) the block at X_TB reaches below the table top (negative: above)."""
     corners = (piece.cells_array[:, None, :] + _CORNERS[None]).reshape(-1, 3) * unit
     return float(-(corners @ X_TB[:3, :3].T + X_TB[:3, 3])[:, 2].min())
 
 
-def _same(a: _Fit, b: _Fit, unit: float, cfg: TiltedPoseConfig) -> bool:
+def _same(a: _Fit, b: _Fit, unit: float, cfg: TiltedPoseConfig, scale: float = 1.0) -> bool:
     dp, da = pose_error(a.piece, a.X_TB, b.X_TB, unit)
-    return dp < cfg.same_position and da < math.radians(cfg.same_angle_deg)
+    return dp < scale * cfg.same_position and da < math.radians(scale * cfg.same_angle_deg)

@@ -189,3 +189,12 @@ print("open3d" in sys.modules)
                          cwd=Path(__file__).resolve().parents[1])
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"
+
+
+def test_bench_tilted_rejects_a_bad_height(capsys):
+    from soma_drake.bench.__main__ import main
+    with pytest.raises(SystemExit) as e:
+        main(["tilted", "--height", "2"])
+    out, err = capsys.readouterr()
+    assert e.value.code == 2 and out == "" and len(err.splitlines()) == 1
+    assert "argument --height: expected a height in 0.1..0.8 m, got '2'" in err

@@ -13,6 +13,7 @@ BENCHMARKS = {
     "solve": "soma_drake.bench.solve",
     "plan": "soma_drake.bench.plan",
     "perception": "soma_drake.bench.perception",
+    "tilted": "soma_drake.bench.tilted",
     "motion": "soma_drake.bench.motion",
     "trajectories": "soma_drake.bench.trajectories",
     "verify": "soma_drake.bench.verify",

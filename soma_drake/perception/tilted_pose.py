@@ -302,7 +302,7 @@ def _icp(source, piece: Piece, X_TB: np.ndarray, cam_T: np.ndarray, unit: float,
     X_BT = np.asarray(res.transformation)
     pairs = np.asarray(res.correspondence_set)
     if len(pairs) == 0:
-        return invert(X_BT), 0.0, float("inf")
+        return invert(X_BT), 0.0, float("inf"), (np.zeros(3), 1.0)
     q = np.asarray(source.points)[pairs[:, 0]] @ X_BT[:3, :3].T + X_BT[:3, 3]
     n = vn[pairs[:, 1]]
     r = np.einsum("ij,ij->i", q - vp[pairs[:, 1]], n)

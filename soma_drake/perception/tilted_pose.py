@@ -11,13 +11,19 @@ frame, are registered to the model of every piece with Open3D's point-to-plane I
      face's outline); the 24 cube rotations of that frame, per piece one per
      orientation class, are the initial orientations, each moved so that its visible
      tilted faces' centroid lands on the observed one;
-  3. a coarse ICP (8 mm correspondence gate) of the observed points to the model's
-     faces visible from the camera (exact normals), the best candidates refined with a
-     3 mm gate after re-computing visibility;
+  3. a coarse ICP (8 mm correspondence gate, observed points on 4 mm voxels) of the
+     observed points to the model's faces visible from the camera (exact normals, self-
+     occlusion ray-cast), ranked both ways (observed points explained x visible model
+     seen); the best two distinct fits of every piece within half the best score are
+     refined with a 3 mm gate, visibility re-computed; points on faces seen at more than
+     75 degrees incidence are left out;
   4. each refined fit is checked against the observed depth: the model ray-cast
      through the view must not stand in front of the measured surface anywhere
-     (`see_through`), must explain the observed tilted-face points (`coverage`) and
-     must not reach into the table.
+     (`see_through`), must explain the observed tilted-face points (`coverage`), must
+     not reach into the table, and, if it floats above the table, must have something
+     seen under its lowest corner. Where the faces seen leave a translation free (a
+     face seen edge-on), the fit slides along it to the middle of the positions the
+     depth image agrees with.
 
 The fit is "ok" only when one pose (modulo the piece's symmetry) passes; several
 distinct ones passing is "ambiguous", none is "poor_fit" with the pose withheld.

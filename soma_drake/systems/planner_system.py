@@ -606,6 +606,15 @@ class PlannerSystem(LeafSystem):
             # A fresh survey first: where are the blocks the check saw out of place?
             return self._go(s, "SURVEY_BLOCKS", t, "recovery: a fresh survey of the table", resurvey=True,
                             survey=None, survey_phase="")
+        if self.perception == "depth":
+            found = {b.piece for b in s.layout.blocks} if s.layout is not None else set()
+            lost = [p for p in s.wrong if p not in found]
+            if lost:
+                raise PlanningError(f"recovery: {', '.join(lost)} out of place in the build (wrist view) and not "
+                                    "found on the table; depth cannot tell a block inside the build from its "
+                                    "neighbours")
+            # The blocks seen out of place are loose now, where the fresh survey found them.
+            s = dc.replace(s, placed=tuple(p for p in s.placed if p not in s.wrong))
         w0 = time.perf_counter()
         scene = self._scene(context, s)
         plan = s.plan
@@ -616,15 +625,6 @@ class PlannerSystem(LeafSystem):
         counts[culprit] = counts.get(culprit, 0) + 1
         if counts[culprit] > self._max_recoveries:
             raise PlanningError(f"recovery: {culprit} still wrong after {self._max_recoveries} recoveries ({s.error})")
-        if self.perception == "depth":
-            found = {b.piece for b in s.layout.blocks} if s.layout is not None else set()
-            lost = [p for p in s.wrong if p not in found]
-            if lost:
-                raise PlanningError(f"recovery: {', '.join(lost)} out of place in the build (wrist view) and not "
-                                    "found on the table; depth cannot tell a block inside the build from its "
-                                    "neighbours")
-            placed_now = {p: X for p, X in placed_now.items() if p not in s.wrong}
-            scene = {p: X for p, X in scene.items() if p in placed_now or p in found}
         loose = self._loose_layout({p: X for p, X in scene.items() if p not in placed_now}, (), s.layout or plan.layout)
         rec = replan_from_partial(plan, placed_now, loose, self._centres, position_tolerance=self._tol[0],
                                   angle_tolerance=self._tol[1])

@@ -64,7 +64,11 @@ def _camera_offset(station, scenario):
 def make_closed_loop(scenario, perception: str = "ground_truth", *, meshcat=None, strategy: str = "first",
                      planner_options: dict | None = None) -> ClosedLoop:
     """The whole loop in one Diagram (see the module doc). `perception`: ground_truth, depth
-    or rgb+depth (depth with the colour image as a cross-check of each block's type)."""
+    or rgb+depth (depth with the colour image as a cross-check of each block's type).
+    `planner_options` go to the PlannerSystem; with `target="observe"` the planner observes
+    the target from the scenario's example assembly (`target_model`, which must be set):
+    from the plant's mock-up bodies (ground truth) or with the wrist camera, the
+    perception's `target` output wired to the planner."""
     from soma_drake.station.sim_station import make_simulator, make_station, station_plant
     from soma_drake.systems.controller import connect_to_station, make_motion_controller
     from soma_drake.systems.planner_system import PlannerSystem, block_body_indices
@@ -82,8 +86,17 @@ def make_closed_loop(scenario, perception: str = "ground_truth", *, meshcat=None
     connect_to_station(builder, controller, station)
     plant = station_plant(station)
     options = dict(planner_options or {})
+    if options.get("target", "given") == "observe":
+        if not scenario.target_model:
+            raise ConfigError("closed loop: observing the target needs the example assembly on the table "
+                              "(the scenario's target_model [x, y, yaw])")
+        if depth:
+            options.setdefault("target_centre", tuple(scenario.target_model[:2]))
+        else:
+            options.setdefault("target_bodies", block_body_indices(plant, scenario.piece_set(), prefix="target"))
     percept = None
     if depth:
+        from soma_drake.perception.target_shape import TargetDetectorConfig
         from soma_drake.station.wrist_capture import wrist_intrinsics
         from soma_drake.systems.triggered_perception import TriggeredPerception
 
@@ -92,7 +105,7 @@ def make_closed_loop(scenario, perception: str = "ground_truth", *, meshcat=None
         labels = sorted(int(b) for m in robot for b in plant.GetBodyIndices(m))
         percept = builder.AddNamedSystem("perception", TriggeredPerception(
             wrist_intrinsics(scenario), pieces=scenario.piece_set(), use_color=perception == "rgb+depth",
-            robot_labels=labels))
+            robot_labels=labels, target_config=TargetDetectorConfig(unit=scenario.unit)))
         for port in ("depth_image", "rgb_image", "label_image", "X_WC"):
             name = f"cam_wrist.{port}"
             if station.HasOutputPort(name) and (port != "rgb_image" or perception == "rgb+depth"):
@@ -107,6 +120,7 @@ def make_closed_loop(scenario, perception: str = "ground_truth", *, meshcat=None
         builder.Connect(planner.GetOutputPort("capture"), percept.GetInputPort("capture"))
         builder.Connect(percept.GetOutputPort("detections"), planner.GetInputPort("detections"))
         builder.Connect(percept.GetOutputPort("capture_done"), planner.GetInputPort("capture_done"))
+        builder.Connect(percept.GetOutputPort("target"), planner.GetInputPort("target"))
     builder.ExportOutput(planner.GetOutputPort("status"), "planner.status")
     builder.ExportOutput(planner.GetOutputPort("move"), "planner.move")
     builder.ExportOutput(controller.GetOutputPort("status"), "controller.status")
@@ -186,6 +200,7 @@ def run_closed_loop(scenario, out: Path, *, perception: str = "ground_truth", st
         "realtime_factor": root.get_time() / sim_wall if sim_wall > 0 else None,
         "timed_out": finished_at is None,
         "faults": injected_faults(loop.station, root),
+        "target": ps.target,  # given, or what OBSERVE_TARGET saw (cells, match, time)
     })
     planned = planned_poses_from_moves(made if made else (ps.plan.moves if ps.plan else ()))
     # A symmetric block's detected label may differ from the plant's by a symmetry: the same

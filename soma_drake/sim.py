@@ -14,6 +14,13 @@ checks every placement and re-plans from the partial build when a block is off; 
 then also holds the planner's state timeline and its recoveries. `none` (the default) is
 the open loop.
 
+`--target observe` puts an example assembly of the scenario's shape (--shape, or the
+scenario's `target_shape`) on the table beside the loose blocks (the scenario's
+`target_model`, or `scenario.example_spot`) and makes the closed loop perceive it first
+(OBSERVE_TARGET: wrist-camera target views with depth, the mock-up's blocks read from the
+plant with ground_truth) and build what it saw; `--target NAME|FILE` is the same as
+`--shape NAME|FILE` (the shape given).
+
 Writes into --out DIR: report.json, time_split.png and (unless --no-replay) replay.html, a
 Meshcat static-HTML replay. Exit 0 only when every block ends within 2 mm and 2 deg of its
 planned pose; 1 when the assembly failed; 2 on bad input or an unexecutable plan (one line
@@ -43,6 +50,10 @@ def build_parser() -> OneLineErrorParser:
     p.add_argument("--scenario_file", default=None, metavar="FILE", help="scenario YAML (default: diagrams/sim.yaml)")
     p.add_argument("--scenario_text", default="{}", metavar="YAML", help="overrides, e.g. '{gripper: 1dof}'")
     p.add_argument("--shape", default=None, metavar="NAME|FILE", help="target shape (default: the scenario's)")
+    p.add_argument("--target", default=None, metavar="observe|NAME|FILE",
+                   help="observe: perceive the target from an example assembly of the shape (--shape or the "
+                        "scenario's) standing on the table, then build it (needs --perception ground_truth, "
+                        "depth or rgb+depth); NAME|FILE: the same as --shape")
     p.add_argument("--seed", type=int_at_least(0), default=None, help="random layout seed (default: the scenario's)")
     p.add_argument("--gripper", choices=("2dof", "1dof"), default=None, help="gripper (default: the scenario's)")
     p.add_argument("--strategy", choices=("first", "best"), default="first", help="planner strategy (default: first)")
@@ -69,8 +80,9 @@ def load(args):
 
     scenario = load_scenario(args.scenario_file, args.scenario or DEFAULT_NAME, args.scenario_text)
     changes = {}
-    if args.shape is not None:
-        changes["target_shape"] = args.shape
+    shape = given_shape(args)
+    if shape is not None:
+        changes["target_shape"] = shape
     if args.seed is not None:
         changes["random_seed"] = args.seed
     if args.gripper is not None:
@@ -82,7 +94,27 @@ def load(args):
         faults = faults_from_names(args.faults, seed=scenario.random_seed, n_blocks=len(scenario.layout().blocks),
                                    cameras=[n for n, c in scenario.cameras.items() if c.depth])
         scenario = dc.replace(scenario, faults=faults).validate()
+    if args.target == "observe" and not scenario.target_model:
+        from soma_drake.station.scenario import example_spot
+
+        scenario = dc.replace(scenario, target_model=example_spot(scenario)).validate()
     return scenario
+
+
+def given_shape(args) -> str | None:
+    """The shape of --shape, or of --target NAME|FILE (its alias); ConfigError when the two
+    name different shapes or --target observe lacks a closed-loop perception mode."""
+    from soma_drake.errors import ConfigError
+
+    target = getattr(args, "target", None)
+    if target == "observe":
+        if getattr(args, "perception", "none") == "none":
+            raise ConfigError("--target observe needs the closed loop: --perception ground_truth, depth or "
+                              "rgb+depth (the open loop has nothing that looks at the example)")
+        return args.shape
+    if target is not None and args.shape is not None and target != args.shape:
+        raise ConfigError(f"--target {target} and --shape {args.shape} name different shapes; give one")
+    return target if target is not None else args.shape
 
 
 @dc.dataclass
@@ -195,6 +227,7 @@ def _run(args) -> int:
 
         raise ConfigError(f"--relook needs --perception depth or rgb+depth, not {args.perception}")
     scenario = load(args)
+    observe = args.target == "observe"
     out = make_output_dir(args.out, "--out")
     extra = {"scenario": args.scenario or "default"}
     if args.perception == "none":
@@ -206,8 +239,14 @@ def _run(args) -> int:
         result = run_closed_loop(scenario, out, perception=args.perception, strategy=args.strategy,
                                  replay=args.replay, live=args.meshcat, extra=dict(extra, relook=args.relook),
                                  on_stage=lambda text: print(text, flush=True),
-                                 planner_options={"relook": args.relook})
+                                 planner_options={"relook": args.relook,
+                                                  "target": "observe" if observe else "given"})
         r = result.report
+        seen = r.get("target") or {}
+        if seen.get("source") == "observed" and "cells" in seen:
+            print(f"target observed in {seen['views']} views ({seen['observe_sim_time_s']:.1f} s simulated): "
+                  f"{len(seen['cells'])} cells, {'x'.join(map(str, seen['extent']))}, "
+                  f"{'the' if seen['matches_true_shape'] else 'NOT the'} example's shape {seen['true_shape']}")
         for rec in r["recoveries"]:
             print(f"recovery at {rec['t']:.2f} s: {rec['detected']} -> {rec['action']}")
         if r["planner_state"] != "DONE":

@@ -312,6 +312,8 @@ class Scenario:
             raise ConfigError("scenario build_area must be [x, y, yaw]: 3 finite numbers")
         if self.target_model and (len(self.target_model) != 3 or not _all_finite(self.target_model)):
             raise ConfigError("scenario target_model must be [x, y, yaw] (3 finite numbers) or empty")
+        if self.target_model:
+            _check_target_model(self)
         _check_plant_config(self.plant_config)
         _check_arm_limits(self.arm_limits)
         _check_simulator_config(self.simulator_config)
@@ -369,6 +371,65 @@ def _check_arm(scenario: Scenario) -> None:
                           f"(models: {', '.join(models) or 'none'})")
     if arm in models:
         scenario.arm_initial_q()  # the arm's default_joint_positions name its joints
+
+
+#: Clearance (m) kept between the example assembly (`target_model`) and the loose blocks'
+#: region, the listed blocks and the build area: a close-up of a block (0.25 m up, the wrist
+#: camera's 58 deg across) sees 0.14 m to its side, so no block view sees the example.
+EXAMPLE_CLEARANCE = 0.16
+#: The least gap (m) `validate` allows between the example and the blocks' region, a listed
+#: block or the build area: two units, the room a gripper's fingers need beside a block.
+EXAMPLE_MIN_GAP = 0.05
+
+
+def _footprint_box(x: float, y: float, yaw: float, extent, unit: float) -> tuple[float, float, float, float]:
+    """[x_min, x_max, y_min, y_max] (m) of a footprint of `extent` cells centred at (x, y), turned by yaw."""
+    hx, hy = extent[0] * unit / 2, extent[1] * unit / 2
+    c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
+    ax, ay = c * hx + s * hy, s * hx + c * hy
+    return x - ax, x + ax, y - ay, y + ay
+
+
+def _boxes_apart(a, b, gap: float) -> bool:
+    return a[1] + gap <= b[0] or b[1] + gap <= a[0] or a[3] + gap <= b[2] or b[3] + gap <= a[2]
+
+
+def _check_target_model(scenario: "Scenario") -> None:
+    """The example assembly's footprint keeps EXAMPLE_MIN_GAP from the loose blocks'
+    random region, the listed blocks and the build area (ConfigError naming which)."""
+    x, y, yaw = (float(v) for v in scenario.target_model)
+    shape = scenario.shape()
+    box = _footprint_box(x, y, yaw, shape.extent, scenario.unit)
+    where = f"scenario target_model [{x:.3f}, {y:.3f}, {yaw:.3f}] (the example {shape.name!r}, " \
+            f"x {box[0]:.3f}..{box[1]:.3f}, y {box[2]:.3f}..{box[3]:.3f} m)"
+    gap = EXAMPLE_MIN_GAP
+    if scenario.random_blocks is not None and len(scenario.random_blocks.region) == 4:
+        r = [float(v) for v in scenario.random_blocks.region]
+        if not _boxes_apart(box, r, gap):
+            raise ConfigError(f"{where} is within {gap:.2f} m of the loose blocks' region "
+                              f"random_blocks.region {r}")
+    for i, b in enumerate(scenario.blocks):
+        half = 1.5 * scenario.unit  # a block's footprint is at most 3 cells across
+        if not _boxes_apart(box, (b.x - half, b.x + half, b.y - half, b.y + half), gap):
+            raise ConfigError(f"{where} is within {gap:.2f} m of blocks[{i}] ({b.piece} at {b.x:.3f}, {b.y:.3f})")
+    bx, by, byaw = (float(v) for v in scenario.build_area)
+    area = _footprint_box(bx, by, byaw, shape.extent, scenario.unit)
+    if not _boxes_apart(box, area, gap):
+        raise ConfigError(f"{where} is within {gap:.2f} m of the build area {list(scenario.build_area)}")
+
+
+def example_spot(scenario: "Scenario") -> list[float]:
+    """[x, y, yaw] for the example assembly: at the build area's yaw, EXAMPLE_CLEARANCE
+    beyond the +y side of the loose blocks' region (or of the listed blocks), where the
+    overview (0.62 m up, 0.46 m to each side) does not see it and the wrist camera's
+    target views reach it (most of `views.target_poses`; tests/test_target_observe.py)."""
+    shape = scenario.shape()
+    yaw = float(scenario.build_area[2])
+    edges = [float(scenario.random_blocks.region[3])] if scenario.random_blocks is not None else []
+    edges += [b.y + 1.5 * scenario.unit for b in scenario.blocks]
+    box = _footprint_box(0.0, 0.0, yaw, shape.extent, scenario.unit)
+    y = max(edges, default=float(scenario.build_area[1])) + EXAMPLE_CLEARANCE + box[3]
+    return [0.38, round(y, 4), yaw]
 
 
 def _all_finite(values) -> bool:

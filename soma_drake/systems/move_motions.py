@@ -113,19 +113,32 @@ class MoveMotions:
 def survey_joints(mm: MoveMotions, X_WC_goal: RigidTransform, X_GC: RigidTransform, q_near) -> np.ndarray:
     """Arm joints putting the wrist camera at X_WC_goal (or turned about its optical axis
     when that is out of reach). PlanningError if no turn is reachable."""
+    return next(survey_joint_candidates(mm, X_WC_goal, X_GC, q_near))
+
+
+def survey_joint_candidates(mm: MoveMotions, X_WC_goal: RigidTransform, X_GC: RigidTransform, q_near):
+    """Every distinct IK solution of `survey_joints` in its order of preference (the
+    camera turned about its optical axis, the IK seeded with wrist 3 turned), so a
+    caller can take the next when the joint move to one collides. PlanningError (on the
+    first `next`) when none is reachable."""
     from pydrake.math import RotationMatrix
 
-    error = None
+    error, found = None, []
     for turn in (0.0, np.pi, np.pi / 2, -np.pi / 2):
         X_WG = X_WC_goal @ RigidTransform(RotationMatrix.MakeZRotation(turn)) @ X_GC.inverse()
         for dq6 in (0.0, np.pi / 2, -np.pi / 2):
             seed = np.asarray(q_near, dtype=float).copy()
             seed[5] += dq6
             try:
-                return mm.ik.solve(X_WG, seed)
+                q = mm.ik.solve(X_WG, seed)
             except PlanningError as e:
                 error = e
-    raise error
+                continue
+            if all(np.abs(q - f).max() > 1e-6 for f in found):
+                found.append(q)
+                yield q
+    if not found:
+        raise error
 
 
-__all__ = ["ArmEnd", "MoveMotions", "scene_top", "survey_joints"]
+__all__ = ["ArmEnd", "MoveMotions", "scene_top", "survey_joint_candidates", "survey_joints"]

@@ -7,7 +7,19 @@ trajectories); the outputs only return what the state holds.
 
 States (paper §4-§7 as a loop, issue 10):
 
-  OBSERVE_TARGET  the target shape (given by name or file; `--target observe` is not built yet)
+  OBSERVE_TARGET  the target shape: given (the scenario's, by name or file), or observed
+                  from an example assembly standing on the table (`target="observe"`,
+                  paper §4.2): ground truth reads the cells of its blocks from the plant;
+                  depth drives the arm with verified joint moves to a first top view
+                  over where the example stands (`target_centre`), then to the views of
+                  `views.target_poses` centred on what it saw (those out of reach
+                  skipped), then, while the shape is undecided, to up to
+                  `max_target_views` next-best views (`target_views.next_target_view`),
+                  each a capture of `TriggeredPerception`'s target views and
+                  `detect_target_shape` on them. The shape seen, turned onto the build
+                  area's axes (the nearest quarter turn), is what the loop plans;
+                  a shape not decided (incomplete, or no exact cover by the piece set)
+                  ends in FAILED, saying why
   SURVEY_BLOCKS   find the loose blocks: ground truth reads their poses from the plant
                   (`body_poses` input, the arm stays home); depth drives the arm to the
                   overview pose and then above each block seen (survey_blocks' sequence)
@@ -40,8 +52,8 @@ Outputs: `motions` (MotionBatch) for the controller, `move` (MoveCommand: the mo
 made, abstract) and `status` (PlannerStatus: state, move i of n, last error, recoveries),
 `capture` (CaptureRequest: a new serial asks `TriggeredPerception` for a view).
 Inputs: `controller_status` (ControllerStatus), `body_poses` (the plant's, for ground
-truth), `detections` (perception's Detections) and `capture_done` (the serial of the
-capture they answer).
+truth), `detections` (perception's Detections), `target` (perception's TargetSeen) and
+`capture_done` (the serial of the capture they answer).
 """
 
 from __future__ import annotations
@@ -62,16 +74,18 @@ from soma_drake.core.partial_build import (ANGLE_TOLERANCE, POSITION_TOLERANCE, 
                                            planned_placements,
                                            replan_from_partial, table_pose)
 from soma_drake.core.plan import AssemblyPlan, Move
-from soma_drake.errors import PlanningError, SomaError
+from soma_drake.core.shapes import Shape
+from soma_drake.errors import PlanningError, ShapeError, SomaError
 from soma_drake.perception.results import Detections
 from soma_drake.systems.controller import ControllerStatus, MotionBatch, _Immutable, _idle_status
-from soma_drake.systems.move_motions import ArmEnd, MoveMotions, survey_joints
-from soma_drake.systems.triggered_perception import CaptureRequest
+from soma_drake.systems.move_motions import ArmEnd, MoveMotions, survey_joint_candidates, survey_joints
+from soma_drake.systems.triggered_perception import CaptureRequest, TargetSeen
 
 log = logging.getLogger(__name__)
 
 STATES = ("OBSERVE_TARGET", "SURVEY_BLOCKS", "PLAN", "EXECUTE", "VERIFY", "RECOVER", "DONE", "FAILED")
 PERCEPTION_MODES = ("ground_truth", "depth")
+TARGET_MODES = ("given", "observe")
 
 
 @dc.dataclass(frozen=True)
@@ -133,6 +147,10 @@ class _State(_Immutable):
     recoveries: tuple = ()  # dicts
     attempts: tuple = ()  # (piece, recoveries of it)
     error: str = ""
+    shape: Shape | None = None  # the target observed (None: the given one)
+    target: dict | None = None  # what OBSERVE_TARGET saw (report.json's "target")
+    target_tried: tuple = ()  # X_TC of the target views planned so far
+    target_extra: int = 0  # next-best target views taken
     perception_s: float = 0.0  # wall time spent in perception and looks
     planning_s: float = 0.0  # wall time spent planning and re-planning
     motion_s: float = 0.0  # wall time timing and verifying motions
@@ -154,11 +172,21 @@ class PlannerSystem(LeafSystem):
                  pickup_tolerance: tuple[float, float] = (0.005, math.radians(5.0)),
                  max_recoveries_per_block: int = 2, X_GC: RigidTransform | None = None,
                  detection_timeout: float = 1.0, closeups: bool = True, closeup_height: float = 0.25,
-                 relook: bool = False,
+                 relook: bool = False, target: str = "given", target_centre=None,
+                 target_bodies: Mapping[str, int] | None = None, target_height: float = 0.30,
+                 max_target_views: int = 4,
                  motions: MoveMotions | None = None):
         super().__init__()
         if perception not in PERCEPTION_MODES:
             raise PlanningError(f"PlannerSystem: perception {perception!r} is not one of {', '.join(PERCEPTION_MODES)}")
+        if target not in TARGET_MODES:
+            raise PlanningError(f"PlannerSystem: target {target!r} is not one of {', '.join(TARGET_MODES)}")
+        if target == "observe" and perception == "depth" and target_centre is None:
+            raise PlanningError("PlannerSystem: observing the target with depth needs target_centre, "
+                                "the (x, y) where the example assembly stands")
+        if target == "observe" and perception == "ground_truth" and not target_bodies:
+            raise PlanningError("PlannerSystem: observing the target from the plant needs target_bodies, "
+                                "the example assembly's block bodies")
         if perception == "depth" and X_GC is None:
             raise PlanningError("PlannerSystem: depth perception needs X_GC, the wrist camera on the gripper")
         self.scenario = scenario
@@ -179,12 +207,18 @@ class PlannerSystem(LeafSystem):
         self._closeup_height = float(closeup_height)
         self._relook = bool(relook) and perception == "depth"
         self._centres = {p.name: (p.cells_array + 0.5).mean(axis=0) * self.unit for p in self.pieces}
+        self.target_mode = target
+        self._target_centre = None if target_centre is None else (float(target_centre[0]), float(target_centre[1]))
+        self._target_bodies = dict(target_bodies or {})
+        self._target_height = float(target_height)
+        self._max_target_views = int(max_target_views)
         self.mm = motions or MoveMotions(scenario)
 
         self.DeclareAbstractInputPort("controller_status", AbstractValue.Make(_idle_status()))
         self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
         self.DeclareAbstractInputPort("detections", AbstractValue.Make(Detections()))
         self.DeclareAbstractInputPort("capture_done", AbstractValue.Make(0))
+        self.DeclareAbstractInputPort("target", AbstractValue.Make(TargetSeen()))
         self._state = self.DeclareAbstractState(AbstractValue.Make(_State(end=self.mm.start())))
         on_state = {self.all_state_ticket()}
         self.DeclareAbstractOutputPort("motions", lambda: AbstractValue.Make(MotionBatch()),
@@ -260,7 +294,8 @@ class PlannerSystem(LeafSystem):
             for _ in range(8):
                 if new.mode == s.mode or new.mode in ("DONE", "FAILED"):
                     break
-                s, new = new, self._step(context, new, t)
+                s = new  # a step that raises fails from the state it started in
+                new = self._step(context, s, t)
         except SomaError as e:
             log.warning("planner: %s", e)
             new = self._go(s, "FAILED", t, str(e), error=str(e))
@@ -310,13 +345,13 @@ class PlannerSystem(LeafSystem):
     def _step(self, context, s: _State, t: float) -> _State:
         mode = s.mode
         if mode == "OBSERVE_TARGET":
-            return self._go(s, "SURVEY_BLOCKS", t, f"target {self.shape.name} (given)")
+            return self._observe(context, s, t)
         if mode == "SURVEY_BLOCKS":
             return self._survey(context, s, t)
         if mode == "PLAN":
             w = time.perf_counter()
             from soma_drake.core.planner import plan_assembly
-            plan = plan_assembly(self.shape, s.layout, self.gripper, strategy=self.strategy)
+            plan = plan_assembly(self.target_shape(s), s.layout, self.gripper, strategy=self.strategy)
             dt = time.perf_counter() - w
             s = dc.replace(s, plan=plan, queue=plan.moves, n_planned=len(plan.moves), planning_s=s.planning_s + dt)
             return self._go(s, "EXECUTE", t, f"{len(plan.moves)} moves ({plan.regrasps} re-grasps), "
@@ -330,6 +365,208 @@ class PlannerSystem(LeafSystem):
         if mode in ("DONE", "FAILED"):
             return s
         raise PlanningError(f"planner: unknown state {mode!r}")
+
+    # ---- OBSERVE_TARGET -----------------------------------------------------------------
+    def target_shape(self, s: _State) -> Shape:
+        """The shape the loop builds: the one observed, else the scenario's."""
+        return s.shape if s.shape is not None else self.shape
+
+    def _observe(self, context, s: _State, t: float) -> _State:
+        try:
+            return self._observe_step(context, s, t)
+        except SomaError as e:  # FAILED, with what was tried in the report's target record
+            info = {"source": "observed", "perception": self.perception, "error": str(e),
+                    "true_shape": self.shape.name, "matches_true_shape": False,
+                    "views": s.capture.serial, "planned_views": int(s.target_extra),
+                    "observe_sim_time_s": round(t - s.t_mode, 6)}
+            log.warning("planner: %s", e)
+            return self._home(context, self._go(s, "FAILED", t, str(e), error=str(e), target=info), t)
+
+    def _observe_step(self, context, s: _State, t: float) -> _State:
+        if self.target_mode == "given":
+            return self._go(s, "SURVEY_BLOCKS", t, f"target {self.shape.name} (given)",
+                            target={"source": "given", "name": self.shape.name})
+        if self.perception == "ground_truth":
+            w = time.perf_counter()
+            poses = self.GetInputPort("body_poses").Eval(context)
+            from soma_drake.core.poses import cell_centres
+
+            centres = np.concatenate([cell_centres(self.pieces[p], poses[i].GetAsMatrix4(), self.unit)
+                                      for p, i in self._target_bodies.items()])
+            R = poses[next(iter(self._target_bodies.values()))].rotation().matrix()
+            col = min(range(3), key=lambda k: abs(R[2, k]))  # a block axis lying flat
+            grid_yaw = math.atan2(R[1, col], R[0, col])
+            return self._target_seen(s, t, centres, grid_yaw, w, views=0, note="from the plant")
+        return self._observe_depth(context, s, t)
+
+    def _observe_depth(self, context, s: _State, t: float) -> _State:
+        """Target views with the wrist camera (see the module doc): phases move -> still ->
+        wait, as the block survey's; `survey` holds the views still to take."""
+        from soma_drake.perception.views import target_poses
+
+        if s.survey is None:
+            first = target_poses(self._target_centre, height=self._target_height)[0][1]
+            s = dc.replace(s, survey=(("target_find", first),), survey_phase="move", survey_fresh=True)
+        if s.survey_phase == "move":
+            while s.survey:
+                name, X_TC = s.survey[0]
+                w = time.perf_counter()
+                try:
+                    return self._to_view(dc.replace(s, survey_phase="still"), name, X_TC, t)
+                except PlanningError as e:
+                    if name == "target_find":
+                        x, y = self._target_centre
+                        raise PlanningError(f"observe target: the first view over the example at ({x:.3f}, "
+                                            f"{y:.3f}) m cannot be reached: {e}") from None
+                    log.info("planner: target view %s skipped: %s", name, e)
+                    s = dc.replace(s, survey=s.survey[1:], motion_s=s.motion_s + time.perf_counter() - w,
+                                   timeline=s.timeline + ((round(t, 4), "OBSERVE_TARGET",
+                                                           f"view {name} skipped: {e}"),))
+            # Every view left was out of reach: detect on the views taken.
+            request = CaptureRequest(s.capture.serial + 1, False, (), "target_detect", target=True, detect=True,
+                                     view=False)
+            return dc.replace(s, capture=request, survey=(), survey_phase="wait", wait_until=t)
+        if s.survey_phase == "still":
+            if not self._controller_idle(context, s):
+                return s
+            name = s.survey[0][0]
+            last = len(s.survey) == 1  # the views of a set are detected together, at its last
+            request = CaptureRequest(s.capture.serial + 1, s.survey_fresh, (), name, target=True, detect=last)
+            return dc.replace(s, capture=request, survey_phase="wait", wait_until=t, survey_fresh=False,
+                              survey=s.survey[1:])
+        # wait for this capture
+        if self.GetInputPort("capture_done").Eval(context) != s.capture.serial:
+            if t - s.wait_until > self._detection_timeout:
+                raise PlanningError(f"observe target: no answer {self._detection_timeout:.1f} s after capture "
+                                    f"{s.capture.name!r}")
+            return s
+        if not s.capture.detect:
+            return dc.replace(s, survey_phase="move")
+        seen: TargetSeen = self.GetInputPort("target").Eval(context)
+        if seen.serial != s.capture.serial:
+            raise PlanningError(f"observe target: capture {s.capture.name!r} has no target detection "
+                                "(is the perception's target output connected?)")
+        s = dc.replace(s, perception_s=s.perception_s + seen.time_s)
+        if seen.observation is None:
+            raise PlanningError(f"observe target: {seen.error}")
+        obs = seen.observation
+        if s.capture.name == "target_find":  # centred on what it saw now: the survey's views
+            poses = tuple(target_poses((obs.x, obs.y), obs.yaw, height=self._target_height))
+            return dc.replace(s, survey=poses, survey_phase="move", survey_fresh=True,
+                              target_tried=tuple(np.asarray(X) for _, X in poses))
+        if s.survey:
+            return dc.replace(s, survey_phase="move")
+        if obs.exact:
+            w = time.perf_counter()
+            centres = obs.cell_centres_T(obs.shape.cells)
+            return self._target_seen(s, t, centres, obs.yaw, w, views=seen.n_views, observation=obs)
+        if s.target_extra >= self._max_target_views:
+            raise PlanningError(f"observe target: shape not decided after {seen.n_views} views "
+                                f"({s.target_extra} planned): {obs.message}")
+        from soma_drake.perception.target_views import next_target_view
+
+        tried = list(s.target_tried)
+        while True:
+            plan = next_target_view(obs, seen.intrinsics, self._target_height, exclude=tried)
+            if plan is None:
+                raise PlanningError(f"observe target: shape not decided after {seen.n_views} views, and no "
+                                    f"reachable view would settle it: {obs.message}")
+            tried.append(plan[1])
+            try:
+                survey_joints(self.mm, RigidTransform(np.asarray(plan[1], float)), self._X_GC, s.end.q)
+                break
+            except PlanningError as e:
+                log.info("planner: target view %s out of reach: %s", plan[0], e)
+        return dc.replace(s, survey=(plan,), survey_phase="move", target_tried=tuple(tried),
+                          target_extra=s.target_extra + 1)
+
+    def _to_view(self, s: _State, name: str, X_TC, t: float) -> _State:
+        """Hands over a verified joint move putting the wrist camera at X_TC (the first IK
+        solution reached without collision, `_route`). PlanningError when none is."""
+        X = RigidTransform(np.asarray(X_TC, float))
+        return self._route(s, list(survey_joint_candidates(self.mm, X, self._X_GC, s.end.q))[:4],
+                           f"target view {name}", t)
+
+    def _route(self, s: _State, goals, label: str, t: float) -> _State:
+        """Hands over verified joint moves to the first of `goals` (joint vectors) reached
+        without collision: straight, or by way of the initial joints or of the overview
+        pose (a straight joint move between far-apart wrist poses can fold the gripper into
+        the forearm). PlanningError (the first failure) when none is."""
+        from soma_drake.perception.views import overview_pose
+
+        w = time.perf_counter()
+        vias = [None, self.mm.q_home]
+        try:
+            vias.append(survey_joints(self.mm, RigidTransform(overview_pose()), self._X_GC, self.mm.q_home))
+        except PlanningError:
+            pass
+        first = None
+        for q in goals:
+            for via in vias:
+                route = [q] if via is None else [via, q]
+                motions, end = [], s.end
+                for k, qk in enumerate(route):
+                    motions.append(self.mm.joint_move(qk, end, kind="survey",
+                                                      label=label + (" (via)" if k < len(route) - 1 else "")))
+                    end = self.mm.end_of(motions[-1])
+                try:
+                    return self._hand_over(dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w),
+                                           motions, {}, t)
+                except PlanningError as e:
+                    first = first or e
+        if first is None:
+            raise PlanningError(f"{label}: no joint goal to move to")
+        raise first
+
+    def _target_seen(self, s: _State, t: float, centres_T: np.ndarray, grid_yaw: float, wall0: float, *,
+                     views: int, observation=None, note: str = "") -> _State:
+        """The shape whose cell centres (table frame) lie on a grid of yaw `grid_yaw`, in the
+        build area's axes (the grid turned by the nearest quarter turn onto them); the
+        record of what was observed, with its match to the scenario's shape."""
+        build_yaw = float(self.scenario.build_area[2])
+        d = (grid_yaw - build_yaw + math.pi / 4) % (math.pi / 2) - math.pi / 4  # grid vs build axes
+        phi = build_yaw + d
+        c, sn = math.cos(phi), math.sin(phi)
+        R = np.array([[c, sn, 0.0], [-sn, c, 0.0], [0.0, 0.0, 1.0]])  # table -> build-aligned axes
+        q = np.asarray(centres_T, float) @ R.T / self.unit
+        q -= q.min(axis=0)  # cell centres from the lowest one, in units: integers on the grid
+        k = np.rint(q)
+        off_grid = float(np.abs(q - k).max())
+        if off_grid > 0.25:
+            raise PlanningError(f"observe target: the cells seen are off a unit grid by {off_grid:.2f} units")
+        cells = (k - k.min(axis=0)).astype(int)
+        try:
+            shape = Shape("observed", tuple(map(tuple, cells.tolist())), self.pieces)
+        except ShapeError as e:
+            raise PlanningError(f"observe target: the cells seen are no target of the piece set: {e}") from None
+        from soma_drake.core.solver import solve
+
+        if not solve(shape, first=True).solvable:
+            raise PlanningError(f"observe target: the pieces {', '.join(self.pieces.names)} cannot build the "
+                                f"{len(shape.cells)} cells seen (no exact cover)")
+        truth = set(self.shape.cells)
+        same = set(shape.cells) == truth
+        turns = next((k for k, img in enumerate(_quarter_turns(shape.cells)) if set(img) == truth), None)
+        wall = time.perf_counter() - wall0
+        info = {"source": "observed", "perception": self.perception, "cells": [list(c) for c in shape.cells],
+                "extent": list(shape.extent), "matches_true_shape": turns is not None,
+                "same_orientation": same, "quarter_turns_to_true": turns, "true_shape": self.shape.name,
+                "views": int(views), "planned_views": int(s.target_extra), "captures": int(s.capture.serial),
+                "observe_sim_time_s": round(t - s.t_mode, 6),
+                "observe_wall_time_s": round(s.perception_s + s.motion_s + wall, 4),
+                "off_grid_units": round(off_grid, 4)}
+        if observation is not None:
+            info.update({"seen": len(observation.cells), "inferred": len(observation.inferred),
+                         "x": observation.x, "y": observation.y, "yaw": observation.yaw,
+                         "message": observation.message})
+        s = dc.replace(s, shape=shape, target=info, survey=None, survey_phase="", survey_fresh=False,
+                       perception_s=s.perception_s + wall)
+        if s.emitted:  # back to the initial joints, where the block survey starts from
+            s = self._route(s, [self.mm.q_home], "target views done", t)
+        verdict = "the scenario's shape" if turns is not None else f"NOT the scenario's {self.shape.name}"
+        return self._go(s, "SURVEY_BLOCKS", t, f"target observed {note or f'in {views} views'}: "
+                                               f"{len(shape.cells)} cells, {'x'.join(map(str, shape.extent))}, "
+                                               f"{verdict}")
 
     # ---- SURVEY_BLOCKS ------------------------------------------------------------------
     def _survey(self, context, s: _State, t: float) -> _State:
@@ -386,7 +623,8 @@ class PlannerSystem(LeafSystem):
         motion = self.mm.joint_move(self.mm.q_home, s.end, kind="survey", label="survey done")
         s = self._hand_over(dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w), [motion],
                             self._scene(context, s), t)
-        return self._go(s, "PLAN", t, f"{len(layout.blocks)} blocks detected in {s.capture.serial} views")
+        n_views = s.capture.serial - int((s.target or {}).get("captures", 0))  # the target's views not counted
+        return self._go(s, "PLAN", t, f"{len(layout.blocks)} blocks detected in {n_views} views")
 
     # ---- EXECUTE ------------------------------------------------------------------------
     def _execute(self, context, s: _State, t: float) -> _State:
@@ -406,7 +644,7 @@ class PlannerSystem(LeafSystem):
         bad = self._misplaced(s, scene)
         if bad is not None:  # a look at the build before every move: is everything still in place?
             return self._go(s, "RECOVER", t, f"before move {len(s.made) + 1}: {bad.describe()}", error=bad.describe())
-        if self._relook and s.looked != len(s.made) and not self._in_build_area(self._pickup_X_TB(move)):
+        if self._relook and s.looked != len(s.made) and not self._in_build_area(s, self._pickup_X_TB(move)):
             return self._look(context, s, t, move, scene)
         # Is the block where this move's pickup expects it?
         X_now = scene.get(move.piece)
@@ -424,12 +662,13 @@ class PlannerSystem(LeafSystem):
         s = self._hand_over(s, [motion], scene, t)
         return dc.replace(s, current=move, queue=s.queue[1:], made=s.made + (move,))
 
-    def _in_build_area(self, X_TB: np.ndarray) -> bool:
+    def _in_build_area(self, s: _State, X_TB: np.ndarray) -> bool:
         """True when a block at X_TB lies over the target's footprint grown by one unit."""
         lay = self.scenario.layout()
-        X_TS = lay.X_TS(self.shape.extent)
+        shape = self.target_shape(s)
+        X_TS = lay.X_TS(shape.extent)
         p = np.linalg.inv(X_TS) @ np.append(np.asarray(X_TB, float)[:3, 3], 1.0)
-        ex, ey = self.shape.extent[0] * self.unit, self.shape.extent[1] * self.unit
+        ex, ey = shape.extent[0] * self.unit, shape.extent[1] * self.unit
         return -self.unit <= p[0] <= ex + self.unit and -self.unit <= p[1] <= ey + self.unit
 
     def _look(self, context, s: _State, t: float, move: Move, scene) -> _State:
@@ -524,15 +763,26 @@ class PlannerSystem(LeafSystem):
         return self._go(s, "EXECUTE", t, rec.describe())
 
 
-def block_body_indices(plant, pieces) -> dict[str, int]:
-    """piece -> body index of its block (`block_<piece>`) in the station plant."""
+def _quarter_turns(cells) -> list[list[tuple]]:
+    """The cells turned by 0..3 quarter turns about z, each moved back to the origin."""
+    c = np.asarray(cells, dtype=int)
+    out = []
+    for _ in range(4):
+        out.append([tuple(v) for v in (c - c.min(axis=0)).tolist()])
+        c = np.column_stack([-c[:, 1], c[:, 0], c[:, 2]])
+    return out
+
+
+def block_body_indices(plant, pieces, prefix: str = "block") -> dict[str, int]:
+    """piece -> body index of its block (`block_<piece>`; `target_<piece>`: the example
+    assembly's mock-up) in the station plant."""
     from soma_drake.models.blocks import block_body
 
     out = {}
     for p in pieces:
-        instance = plant.GetModelInstanceByName(f"block_{p.name}")
+        instance = plant.GetModelInstanceByName(f"{prefix}_{p.name}")
         out[p.name] = int(block_body(plant, instance).index())
     return out
 
 
-__all__ = ["STATES", "PERCEPTION_MODES", "MoveCommand", "PlannerStatus", "PlannerSystem", "block_body_indices"]
+__all__ = ["STATES", "PERCEPTION_MODES", "TARGET_MODES", "MoveCommand", "PlannerStatus", "PlannerSystem", "block_body_indices"]

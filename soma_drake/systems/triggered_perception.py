@@ -12,20 +12,29 @@ detector, ports and output, and adds:
     indices the renderer labels them with) are dropped from the depth image, as a robot
     self-filter does from its model;
   * output `capture_done` (int): the serial of the last capture processed, so the planner
-    knows the `detections` output answers its request.
+    knows the `detections` output answers its request;
+  * output `target` (TargetSeen): with a request's `target` set, the view joins the
+    target views instead (an example assembly, paper §4.2) and, when `detect` is set,
+    `detect_target_shape` reads its cells from all of them; `view=False` only detects.
 """
 
 from __future__ import annotations
 
 import dataclasses as dc
 import logging
+import time
 from typing import Sequence
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.sensors import ImageLabel16I
 
+from soma_drake.core.pieces import SOMA
+from soma_drake.errors import PerceptionError
+from soma_drake.perception.camera import CameraIntrinsics
+from soma_drake.perception.results import TargetObservation
 from soma_drake.perception.system import PerceptionSystem
+from soma_drake.perception.target_shape import TargetDetectorConfig, detect_target_shape
 from soma_drake.systems.controller import _Immutable
 
 log = logging.getLogger(__name__)
@@ -39,13 +48,38 @@ class CaptureRequest(_Immutable):
     fresh: bool = True
     expected: tuple = ()  # pieces that should be in the fused views ('' none)
     name: str = ""
+    target: bool = False  # a view of the example assembly (target views, not block views)
+    detect: bool = True  # target: run the target detector on the views kept
+    view: bool = True  # target: take a view (False: only detect on the views kept)
+
+
+@dc.dataclass(frozen=True)
+class TargetSeen(_Immutable):
+    """What the target views show (the `target` output): the observation of the last
+    detection (None before one, or when it failed: `error` says why)."""
+
+    serial: int = 0  # the capture it answers
+    observation: TargetObservation | None = None
+    error: str = ""
+    n_views: int = 0
+    time_s: float = 0.0  # wall time of the detection
+    intrinsics: CameraIntrinsics | None = None
 
 
 class TriggeredPerception(PerceptionSystem):
     """Depth detection of the loose blocks on request (see the module docstring)."""
 
-    def __init__(self, intrinsics, *, robot_labels: Sequence[int] = (), period: float = 0.02, **kwargs):
+    def __init__(self, intrinsics, *, robot_labels: Sequence[int] = (), period: float = 0.02,
+                 target_config: TargetDetectorConfig | None = None, max_target_views: int = 16, **kwargs):
         super().__init__(intrinsics, period=period, **kwargs)
+        self._pieces = kwargs.get("pieces", SOMA)
+        self._target_config = target_config or TargetDetectorConfig()
+        self._max_target_views = int(max_target_views)
+        self._target = self.DeclareAbstractState(AbstractValue.Make(((), TargetSeen())))
+        self.DeclareAbstractOutputPort("target", lambda: AbstractValue.Make(TargetSeen()),
+                                       lambda context, output: output.set_value(
+                                           context.get_abstract_state(self._target).get_value()[1]),
+                                       prerequisites_of_calc={self.all_state_ticket()})
         self._robot_labels = np.asarray(sorted(int(v) for v in robot_labels), dtype=np.int64)
         self._label = self.DeclareAbstractInputPort("label_image", AbstractValue.Make(ImageLabel16I()))
         self._request = self.DeclareAbstractInputPort("capture", AbstractValue.Make(CaptureRequest()))
@@ -66,6 +100,9 @@ class TriggeredPerception(PerceptionSystem):
             log.warning("perception: capture %d asked for, but no depth image or camera pose is connected",
                         request.serial)
             return
+        if request.target:
+            self._capture_target(context, state, request)
+            return
         view = self._view(context, request.name or f"t={context.get_time():.2f}")
         if view is None:
             return
@@ -73,6 +110,25 @@ class TriggeredPerception(PerceptionSystem):
         views = (view,) if request.fresh else (views + (view,))[-self._max_views:]
         detections = self._detector.detect(list(views), expected=request.expected or None)
         state.get_mutable_abstract_state(self._state).set_value((views, detections))
+
+    def _capture_target(self, context, state, request: CaptureRequest) -> None:
+        views, _ = context.get_abstract_state(self._target).get_value()
+        if request.view:
+            view = self._view(context, request.name or f"t={context.get_time():.2f}")
+            if view is not None:
+                views = (view,) if request.fresh else (views + (view,))[-self._max_target_views:]
+        seen = TargetSeen(request.serial, None, "", len(views), 0.0, self._intrinsics)
+        if request.detect:
+            t0 = time.perf_counter()
+            try:
+                if not views:
+                    raise PerceptionError("target detector: no view taken (no depth image)")
+                obs = detect_target_shape(list(views), self._pieces, self._target_config, "observed")
+                seen = dc.replace(seen, observation=obs)
+            except PerceptionError as e:
+                seen = dc.replace(seen, error=str(e))
+            seen = dc.replace(seen, time_s=time.perf_counter() - t0)
+        state.get_mutable_abstract_state(self._target).set_value((views, seen))
 
     def _mask_depth(self, context, depth: np.ndarray) -> None:
         """The robot's own pixels (by the label image) are no block."""
@@ -82,4 +138,4 @@ class TriggeredPerception(PerceptionSystem):
                 depth[np.isin(np.array(labels.data)[:, :, 0], self._robot_labels)] = 0.0
 
 
-__all__ = ["CaptureRequest", "TriggeredPerception"]
+__all__ = ["CaptureRequest", "TargetSeen", "TriggeredPerception"]

@@ -160,3 +160,36 @@ def test_bad_target_input_is_one_line_and_exit_2(argv, message, tmp_path, capsys
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err, err
     assert not (tmp_path / "o").exists()
+
+
+def test_bench_sim_observe_trials_carry_the_example(vl, capsys):
+    """`bench sim --target observe`: every trial's scenario has the example on the table and
+    the trial asks the loop to observe it; without a closed-loop perception, one line, exit 2."""
+    from soma_drake.bench.__main__ import main as bench_main
+    from soma_drake.bench.sim import trial_specs
+    from soma_drake.station.scenario import load_scenario
+
+    _, text = vl
+    args = build_bench_args(["--scenario_text", text, "--perception", "ground_truth", "--target", "observe",
+                             "--seeds", "2", "--grippers", "2dof"])
+    specs = trial_specs(args)
+    assert [s.target for s in specs] == ["observe", "observe"]
+    for spec in specs:
+        sc = load_scenario(None, None, spec.scenario_text)
+        assert sc.target_model == example_spot(sc)
+    try:
+        code = bench_main(["sim", "--target", "observe", "--grippers", "2dof"])
+    except SystemExit as e:
+        code = e.code
+    out, err = capsys.readouterr()
+    assert code == 2 and out == "" and len(err.splitlines()) == 1 and "--target observe needs" in err, err
+
+
+def build_bench_args(argv):
+    import argparse
+
+    from soma_drake.bench.sim import add_arguments
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    return p.parse_args(argv)

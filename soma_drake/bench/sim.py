@@ -53,6 +53,10 @@ def add_arguments(p) -> None:
     p.add_argument("--perception", choices=("none", "ground_truth", "depth", "rgb+depth"), default="none",
                    help="none (default): the open loop from ground truth; ground_truth / depth / rgb+depth: the "
                         "closed loop (PlannerSystem) seeing the blocks that way, recovering from what it sees")
+    p.add_argument("--target", choices=("given", "observe"), default="given",
+                   help="given (default): the shape is the trial's; observe: an example assembly of it stands "
+                        "beside the blocks and the closed loop perceives it first (needs --perception "
+                        "ground_truth, depth or rgb+depth)")
     p.add_argument("--scenario_text", default="{}", metavar="YAML",
                    help="overrides of the default scenario for every trial, e.g. '{pieces: my_pieces.json}'")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
@@ -76,6 +80,7 @@ class TrialSpec:
     strategy: str = "first"
     out: str | None = None
     perception: str = "none"
+    target: str = "given"
 
     @property
     def key(self) -> str:
@@ -100,6 +105,9 @@ def trial_specs(args) -> list[TrialSpec]:
     from soma_drake.station.scenario import DEFAULT_NAME, load_scenario, scenario_to_yaml
 
     base = load_scenario(None, DEFAULT_NAME, args.scenario_text)
+    target = getattr(args, "target", "given")
+    if target == "observe" and args.perception == "none":
+        raise ConfigError("--target observe needs the closed loop: --perception ground_truth, depth or rgb+depth")
     specs = []
     for name in [base.target_shape] if args.shapes is None else _shapes(args.shapes):
         for gripper in args.grippers:
@@ -111,11 +119,16 @@ def trial_specs(args) -> list[TrialSpec]:
                     faults = faults_from_names(args.faults, seed=seed, n_blocks=len(scenario.layout().blocks),
                                                cameras=[c for c, cfg in cameras.items() if cfg.depth])
                     scenario = dc.replace(scenario, faults=faults).validate()
+                if target == "observe" and not scenario.target_model:
+                    from soma_drake.station.scenario import example_spot
+
+                    scenario = dc.replace(scenario, target_model=example_spot(scenario)).validate()
                 faults = scenario.faults
                 label = scenario.shape().name
                 out = str(Path(args.out) / f"{label}_{gripper}_{seed}") if args.out else None
                 specs.append(TrialSpec(label, gripper, seed, tuple(fault_name(f) for f in faults),
-                                       scenario_to_yaml(scenario), args.strategy, out, args.perception))
+                                       scenario_to_yaml(scenario), args.strategy, out, args.perception,
+                                       target))
     return specs
 
 
@@ -146,7 +159,7 @@ def run_trial(spec: TrialSpec) -> dict:
                 from soma_drake.closed_loop import run_closed_loop
 
                 result = run_closed_loop(scenario, out, perception=spec.perception, strategy=spec.strategy,
-                                         replay=False, progress=quiet)
+                                         replay=False, progress=quiet, planner_options={"target": spec.target})
         except SomaError as e:
             row.update(success=False, error=" ".join(str(e).split()), wall_time_s=time.perf_counter() - wall0,
                        injected_faults=[], recoveries=[])
@@ -160,6 +173,10 @@ def run_trial(spec: TrialSpec) -> dict:
                verify_time_s=r.get("verify_time_s"), path_length_m=r["path_length_m"],
                min_clearance_m=r["min_clearance_m"], moves=r["moves"], regrasps=r["regrasps"],
                injected_faults=r.get("faults", []), recoveries=r.get("recoveries", []))
+    seen = r.get("target") or {}
+    if seen.get("source") == "observed":
+        row.update(target_matched=bool(seen.get("matches_true_shape")),
+                   target_observe_s=seen.get("observe_sim_time_s"), target_views=seen.get("views"))
     return row
 
 

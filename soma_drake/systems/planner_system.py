@@ -13,7 +13,8 @@ States (paper §4-§7 as a loop, issue 10):
                   depth drives the arm with verified joint moves to a first top view
                   over where the example stands (`target_centre`), then to the views of
                   `views.target_poses` centred on what it saw (those out of reach
-                  skipped), then, while the shape is undecided, to up to
+                  skipped; the first view kept as the top view when the example is
+                  within 1 cm of where it was looked for), then, while the shape is undecided, to up to
                   `max_target_views` next-best views (`target_views.next_target_view`),
                   each a capture of `TriggeredPerception`'s target views and
                   `detect_target_shape` on them. The shape seen, turned onto the build
@@ -452,8 +453,12 @@ class PlannerSystem(LeafSystem):
         obs = seen.observation
         if s.capture.name == "target_find":  # centred on what it saw now: the survey's views
             poses = tuple(target_poses((obs.x, obs.y), obs.yaw, height=self._target_height))
-            return dc.replace(s, survey=poses, survey_phase="move", survey_fresh=True,
-                              target_tried=tuple(np.asarray(X) for _, X in poses))
+            tried = tuple(np.asarray(X) for _, X in poses)
+            # The first view is the top view when the example stands within 1 cm of where it was
+            # looked for: it stays, the top view is not taken again.
+            again = math.dist((obs.x, obs.y), self._target_centre) > 0.01
+            return dc.replace(s, survey=poses if again else poses[1:], survey_phase="move", survey_fresh=again,
+                              target_tried=tried)
         if s.survey:
             return dc.replace(s, survey_phase="move")
         if obs.exact:

@@ -452,7 +452,9 @@ class PlannerSystem(LeafSystem):
             raise PlanningError(f"observe target: {seen.error}")
         obs = seen.observation
         if s.capture.name == "target_find":  # centred on what it saw now: the survey's views
-            poses = tuple(target_poses((obs.x, obs.y), obs.yaw, height=self._target_height))
+            poses = target_poses((obs.x, obs.y), obs.yaw, height=self._target_height)
+            # Side by side (both tilts of a side, then the next side): shorter moves between them.
+            poses = tuple(poses[:1] + sorted(poses[1:], key=lambda p: (p[0].rsplit("side", 1)[-1], p[0])))
             tried = tuple(np.asarray(X) for _, X in poses)
             # The first view is the top view when the example stands within 1 cm of where it was
             # looked for: it stays, the top view is not taken again.

@@ -225,8 +225,8 @@ def test_depth_confirms_each_placement_from_the_wrist_view_and_finds_a_block_tak
     assert "recovery: a fresh survey of the table" in notes
     assert [c["verdict"] for c in state.checks[1:]] == ["ok", "ok"]
     assert [(m.kind, m.piece) for m in state.made] == [("place", "L"), ("place", "L"), ("place", "V")]
-    # The second L was picked where it lay after being taken away (10 cm further along y).
-    assert state.made[1].pickup_X_TG[1, 3] == pytest.approx(state.made[0].pickup_X_TG[1, 3] + 0.10, abs=3e-3)
+    # The second L was picked where it lay after being taken away from its place (10 cm along y).
+    assert state.made[1].pickup_X_TG[1, 3] == pytest.approx(state.made[0].release_X_TG[1, 3] + 0.10, abs=3e-3)
     final = _final(loop, root)
     place = {m.piece: m.release_X_TB for m in state.made if m.kind == "place"}
     for p in ("V", "L"):

@@ -51,7 +51,7 @@ def test_first_move_is_handed_over_verified(vl):
     scenario, bodies, poses = vl
     system = PlannerSystem(scenario, bodies)
     assert {system.get_input_port(i).get_name() for i in range(system.num_input_ports())} == \
-        {"controller_status", "body_poses", "detections", "capture_done", "target"}
+        {"controller_status", "body_poses", "detections", "capture_done", "target", "views"}
     assert {system.get_output_port(i).get_name() for i in range(system.num_output_ports())} == \
         {"motions", "move", "status", "capture"}
     ctx = _run(system, poses, 0.3)

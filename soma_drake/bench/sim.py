@@ -113,8 +113,9 @@ def trial_specs(args) -> list[TrialSpec]:
         for gripper in args.grippers:
             for seed in range(args.seed0, args.seed0 + args.seeds):
                 cameras = base.cameras if args.perception in ("depth", "rgb+depth") else {}
-                scenario = dc.replace(base, target_shape=name, gripper=gripper, random_seed=seed,
-                                      cameras=cameras).validate()
+                scenario = dc.replace(base, target_shape=name, gripper=gripper, random_seed=seed, cameras=cameras,
+                                      camera_noise={c: n for c, n in base.camera_noise.items() if c in cameras}
+                                      ).validate()
                 if args.faults.strip() != "none":  # else the scenario text's own `faults:` list
                     faults = faults_from_names(args.faults, seed=seed, n_blocks=len(scenario.layout().blocks),
                                                cameras=[c for c, cfg in cameras.items() if cfg.depth])

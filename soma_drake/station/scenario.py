@@ -787,13 +787,15 @@ _TagIgnoringLoader = _make_loader()
 
 
 def scenario_to_yaml(scenario: Scenario) -> str:
-    """The scenario as YAML text (Drake's typed dumper)."""
+    """The scenario as YAML text (Drake's typed dumper), loadable again: the camera noise of
+    cameras the scenario no longer has (stripped for a run without perception) is left out."""
     from pydrake.common.yaml import yaml_dump_typed
 
-    return yaml_dump_typed(scenario)
+    noise = {c: n for c, n in scenario.camera_noise.items() if c in scenario.cameras}
+    return yaml_dump_typed(dc.replace(scenario, camera_noise=noise))
 
 
 __all__ = [
-    "BlockSpec", "DriverConfig", "GripperSimDriver", "RandomLayout", "Scenario",
+    "BlockSpec", "CameraNoise", "DriverConfig", "GripperSimDriver", "RandomLayout", "Scenario",
     "Ur5eSimDriver", "load_scenario", "scenario_names", "scenario_to_yaml",
 ]

@@ -1,18 +1,19 @@
 """`python -m soma_drake.sim`: plan an assembly, verify it, and build it in the physics simulation.
 
-The first form of the main job (open loop, ground truth): the station is built from a
+The open loop (`--perception none`, ground truth): the station is built from a
 scenario (default: the cube from the seven Soma pieces at a seeded random layout, UR5e,
 2-DOF gripper); the planner plans from the scenario's true block poses; every move becomes a
 Toppra-timed trajectory, all of which Drake's collision checker verifies before anything
 moves; the MotionController then plays them into the simulated station. At the end the
 blocks' poses are read from the plant and compared with the plan.
 
-`--perception ground_truth|depth|rgb+depth` runs the closed loop instead
-(`soma_drake.closed_loop`): the PlannerSystem inside the simulation sees the blocks (plant
-poses, or the wrist camera's depth images), plans, times and verifies one move at a time,
-checks every placement and re-plans from the partial build when a block is off; report.json
-then also holds the planner's state timeline and its recoveries. `none` (the default) is
-the open loop.
+By default (`--perception depth`) it runs the closed loop (`soma_drake.closed_loop`): the
+PlannerSystem inside the simulation sees the blocks through the wrist camera's noisy depth
+images (`ground_truth`: the plant's poses; `rgb+depth`: colour as a cross-check), plans,
+times and verifies one move at a time, confirms every placement from a wrist view and
+re-plans from the partial build when a block is off; report.json then also holds the
+planner's state timeline, its build checks and recoveries. `--perception none` is the open
+loop described first.
 
 `--target observe` puts an example assembly of the scenario's shape (--shape, or the
 scenario's `target_shape`) on the table beside the loose blocks (the scenario's
@@ -64,10 +65,11 @@ def build_parser() -> OneLineErrorParser:
                         "dropped_depth, late_frame, or random (one seeded by the scenario's seed)")
     p.add_argument("--meshcat", action="store_true", help="serve a live Meshcat view while it runs")
     p.add_argument("--no-replay", dest="replay", action="store_false", help="skip the Meshcat HTML replay")
-    p.add_argument("--perception", choices=("none", "ground_truth", "depth", "rgb+depth"), default="none",
-                   help="none: plan once from the scenario's layout and play it (open loop, the default); "
-                        "ground_truth / depth / rgb+depth: the closed loop (PlannerSystem) seeing the blocks "
-                        "through the plant or the wrist camera, checking every placement and recovering")
+    p.add_argument("--perception", choices=("none", "ground_truth", "depth", "rgb+depth"), default="depth",
+                   help="depth (the default) / rgb+depth / ground_truth: the closed loop (PlannerSystem) seeing "
+                        "the blocks through the wrist camera (with its sensor noise) or the plant, checking "
+                        "every placement and recovering; none: plan once from the scenario's layout and play "
+                        "it (the open loop)")
     p.add_argument("--relook", action="store_true",
                    help="with depth perception: look at each block again from above it before its pickup "
                         "(a block moved since the survey is re-planned from where it is seen)")

@@ -142,7 +142,8 @@ def test_blocks_moved_before_their_pickup_and_after_their_placement_are_found_an
 
 def test_relook_without_depth_is_one_line_and_exit_2(vl, tmp_path, capsys):
     _, text = vl
-    assert main(["--scenario_text", text, "--relook", "--out", str(tmp_path / "o"), "--no-replay"]) == 2
+    assert main(["--scenario_text", text, "--perception", "ground_truth", "--relook", "--out", str(tmp_path / "o"),
+                 "--no-replay"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--relook needs --perception depth" in err
     assert not (tmp_path / "o").exists()
@@ -226,7 +227,9 @@ def test_depth_confirms_each_placement_from_the_wrist_view_and_finds_a_block_tak
     assert [c["verdict"] for c in state.checks[1:]] == ["ok", "ok"]
     assert [(m.kind, m.piece) for m in state.made] == [("place", "L"), ("place", "L"), ("place", "V")]
     # The second L was picked where it lay after being taken away from its place (10 cm along y).
-    assert state.made[1].pickup_X_TG[1, 3] == pytest.approx(state.made[0].release_X_TG[1, 3] + 0.10, abs=3e-3)
+    placed_at = cell_centres(SOMA["L"], state.made[0].release_X_TB, scenario.unit).mean(axis=0)
+    picked_at = cell_centres(SOMA["L"], loop.planner._pickup_X_TB(state.made[1]), scenario.unit).mean(axis=0)
+    np.testing.assert_allclose(picked_at - placed_at, [0.0, 0.10, 0.0], atol=3e-3)
     final = _final(loop, root)
     place = {m.piece: m.release_X_TB for m in state.made if m.kind == "place"}
     for p in ("V", "L"):

@@ -108,7 +108,7 @@ def test_an_unreachable_plan_names_the_move_before_anything_moves(two_block_scen
     the move; either way one line and exit 2, and no simulation runs."""
     _, text = two_block_scenario
     far = text[:-1] + ", build_area: [1.4, 0.0, 0.0]}"
-    assert _exit_code(["--scenario_text", far, "--out", str(tmp_path), "--no-replay"]) == 2
+    assert _exit_code(["--scenario_text", far, "--perception", "none", "--out", str(tmp_path), "--no-replay"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and ("reach" in err or "move" in err)
     assert not (tmp_path / "report.json").exists()

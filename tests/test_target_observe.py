@@ -148,7 +148,6 @@ def test_target_name_is_the_same_as_shape():
 
 
 @pytest.mark.parametrize("argv,message", [
-    (["--target", "observe"], "--target observe needs the closed loop: --perception ground_truth, depth"),
     (["--target", "observe", "--perception", "none"], "--target observe needs the closed loop"),
     (["--target", "cube", "--shape", "tower"], "--target cube and --shape tower name different shapes"),
     (["--target", "no_such_shape", "--perception", "ground_truth"], "no_such_shape"),

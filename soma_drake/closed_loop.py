@@ -6,7 +6,10 @@ the chosen mode (ground truth: the plant's `body_poses`; depth: the wrist camera
 returns a `ClosedLoop` with the diagram, its simulator and the systems whose ports matter.
 `run_closed_loop` simulates it until the planner is done (or failed) and the arm is home,
 then writes the same outputs as the open loop (`report.json`, the time-split PNG, the
-Meshcat replay) plus the planner's state timeline and recoveries.
+Meshcat replay) plus the planner's state timeline, its recoveries (what was detected, what
+was done, how long it took: `report.loop_split.recovery_entries`), the wrist captures, a time
+split with perception and recovery (`report.loop_split`) and, with depth perception, the
+detected blocks' outlines in the replay (`report.detection_overlay`).
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ class ClosedLoop:
     planner: object
     perception: object | None
     mode: str
+    detection_log: object | None = None  # report.DetectionLog of the wrist captures (depth)
 
     def planner_state(self, root_context=None):
         root = root_context or self.simulator.get_context()
@@ -82,7 +86,7 @@ def make_closed_loop(scenario, perception: str = "ground_truth", *, meshcat=None
     connect_to_station(builder, controller, station)
     plant = station_plant(station)
     options = dict(planner_options or {})
-    percept = None
+    percept = detection_log = None
     if depth:
         from soma_drake.station.wrist_capture import wrist_intrinsics
         from soma_drake.systems.triggered_perception import TriggeredPerception
@@ -107,13 +111,19 @@ def make_closed_loop(scenario, perception: str = "ground_truth", *, meshcat=None
         builder.Connect(planner.GetOutputPort("capture"), percept.GetInputPort("capture"))
         builder.Connect(percept.GetOutputPort("detections"), planner.GetInputPort("detections"))
         builder.Connect(percept.GetOutputPort("capture_done"), planner.GetInputPort("capture_done"))
+        from soma_drake.report.detection_log import DetectionLog
+
+        detection_log = builder.AddNamedSystem("detection_log", DetectionLog())
+        builder.Connect(planner.GetOutputPort("capture"), detection_log.GetInputPort("capture"))
+        for port in ("capture_done", "detections"):
+            builder.Connect(percept.GetOutputPort(port), detection_log.GetInputPort(port))
     builder.ExportOutput(planner.GetOutputPort("status"), "planner.status")
     builder.ExportOutput(planner.GetOutputPort("move"), "planner.move")
     builder.ExportOutput(controller.GetOutputPort("status"), "controller.status")
     diagram = builder.Build()
     diagram.set_name("closed_loop")
     simulator = make_simulator(diagram, scenario)
-    return ClosedLoop(diagram, simulator, station, controller, planner, percept, perception)
+    return ClosedLoop(diagram, simulator, station, controller, planner, percept, perception, detection_log)
 
 
 def run_closed_loop(scenario, out: Path, *, perception: str = "ground_truth", strategy: str = "first",
@@ -125,7 +135,9 @@ def run_closed_loop(scenario, out: Path, *, perception: str = "ground_truth", st
     tests). `planner_options` go to the PlannerSystem (e.g. `{"closeups": False}`: the depth
     survey takes the overview only). Returns a `sim.SimRun`."""
     from soma_drake.core.partial_build import equivalent_pose
-    from soma_drake.report import MeshcatReplay, Progress, planned_poses_from_moves, write_run
+    from soma_drake.report import MeshcatReplay, Progress, planned_poses_from_moves, records_from_schedule, write_run
+    from soma_drake.report.detection_overlay import draw_detections, grasp_times
+    from soma_drake.report.loop_split import loop_time_split, recovery_entries
     from soma_drake.sim import SimRun
     from soma_drake.station.faults import injected_faults
     from soma_drake.station.sim_station import station_plant
@@ -173,6 +185,18 @@ def run_closed_loop(scenario, out: Path, *, perception: str = "ground_truth", st
 
     ps = loop.planner_state(root)
     made = ps.made
+    records = records_from_schedule(loop.controller.schedule(root), until=root.get_time())
+    captures = ()
+    if loop.detection_log is not None:
+        captures = loop.detection_log.captures(loop.detection_log.GetMyContextFromRoot(root))
+    plan_moves = ps.plan.moves if ps.plan else ()
+    names = list(scenario.piece_set().names)
+    split = loop_time_split(records, ps.timeline, plan_moves=plan_moves, made=made, pieces=names,
+                            captures=captures)
+    drawn = []
+    if recorder is not None and captures:
+        drawn = draw_detections(meshcat, captures, scenario.piece_set(), scenario.unit,
+                                grasped=grasp_times(loop.controller.schedule(root)))
     info = dict(extra or {})
     info.update({
         "perception": perception, "shape": scenario.shape().name, "arm": scenario.arm, "gripper": scenario.gripper,
@@ -180,7 +204,9 @@ def run_closed_loop(scenario, out: Path, *, perception: str = "ground_truth", st
         "regrasps": sum(m.kind == "regrasp" for m in made), "verified": True,
         "planner_state": ps.mode, "planner_error": ps.error or None,
         "state_timeline": [{"t": t, "state": s, "note": n} for t, s, n in ps.timeline],
-        "recoveries": list(ps.recoveries),
+        "recoveries": recovery_entries(ps.recoveries, records, ps.timeline, plan_moves=plan_moves, made=made),
+        "captures": [c.to_json() for c in captures],
+        "replay_detections": drawn,
         "perception_time_s": ps.perception_s, "planning_wall_time_s": ps.planning_s,
         "motion_wall_time_s": ps.motion_s, "simulation_wall_time_s": sim_wall,
         "realtime_factor": root.get_time() / sim_wall if sim_wall > 0 else None,
@@ -203,7 +229,7 @@ def run_closed_loop(scenario, out: Path, *, perception: str = "ground_truth", st
         out, controller=loop.controller, root_context=root, plant=plant, planned=planned,
         wall_time_s=time.perf_counter() - wall0, planning_time_ms=1e3 * ps.planning_s,
         min_clearance_m=None if ps.min_clearance == float("inf") else ps.min_clearance,
-        pieces=scenario.piece_set(), unit=scenario.unit, replay=recorder, extra=info,
+        pieces=scenario.piece_set(), unit=scenario.unit, replay=recorder, extra=info, split=split,
         title=f"{scenario.shape().name}, {scenario.gripper} gripper, seed {scenario.random_seed}, "
               f"closed loop ({perception})")
     if ps.mode != "DONE" or len(planned) < n_blocks:

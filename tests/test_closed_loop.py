@@ -81,7 +81,7 @@ def test_two_blocks_closed_loop_with_wrist_depth(vl, tmp_path):
     r = run.report
     assert run.success and r["planner_state"] == "DONE", r["state_timeline"]
     _check_built(r, scenario.unit)
-    assert r["time_split"]["total"]["survey_s"] > 1.0  # the arm went to the survey poses and back
+    assert r["time_split"]["total"]["perception_s"] > 1.0  # the arm went to the survey poses and back
     plan_note = next(e["note"] for e in r["state_timeline"] if e["state"] == "PLAN")
     assert "detected in 3 views" in plan_note  # overview + a close-up of each of the two blocks
     assert r["perception_time_s"] > 0

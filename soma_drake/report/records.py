@@ -14,6 +14,10 @@ time, its phases). The split puts each second of a motion into one category:
 A motion's seconds go to the block it carries (`piece`; from its attachments when not given).
 Time between motions is **idle**. So grasp + move + return + regrasp + survey + other + idle is
 the simulated assembly time.
+
+The closed loop's split (`report.loop_split`) adds **perception** and **recovery** and carries
+its own categories in the `TimeSplit` (`categories`, `block_categories`); the open loop's
+split keeps the ones above.
 """
 
 from __future__ import annotations
@@ -30,6 +34,9 @@ log = logging.getLogger(__name__)
 CATEGORIES = ("grasp", "move", "return", "regrasp", "survey", "other")
 #: The categories a block's row of the table and the plot shows.
 BLOCK_CATEGORIES = ("grasp", "move", "return", "regrasp")
+#: The closed loop's categories (see `report.loop_split`): survey motions count as perception.
+LOOP_CATEGORIES = ("grasp", "move", "return", "regrasp", "perception", "recovery", "other")
+LOOP_BLOCK_CATEGORIES = ("grasp", "move", "return", "regrasp", "perception", "recovery")
 _KIND_CATEGORY = {"regrasp": "regrasp", "preposition": "regrasp", "plow": "regrasp", "home": "return",
                   "survey": "survey"}
 _EPS = 1e-9
@@ -109,12 +116,15 @@ def split_motion(record: MotionRecord) -> dict[str, float]:
 @dc.dataclass(frozen=True)
 class TimeSplit:
     """The split of a run: per block (in the order the blocks were first handled), totals
-    per category, idle time, and the assembly time they add up to."""
+    per category, idle time, and the assembly time they add up to. `categories` are the
+    total's (they and idle sum to the assembly time), `block_categories` a block row's."""
 
     blocks: tuple[tuple[str, dict[str, float]], ...]  # (piece, {category: s})
     total: dict[str, float]
     idle: float
     assembly_time: float
+    categories: tuple[str, ...] = CATEGORIES
+    block_categories: tuple[str, ...] = BLOCK_CATEGORIES
 
     def average(self) -> dict[str, float]:
         """Mean grasp / move / return seconds per placed block (Table 1-2 rows) and the
@@ -126,14 +136,17 @@ class TimeSplit:
         return out
 
     def to_json(self) -> dict:
-        return {
-            "categories": list(CATEGORIES),
-            "per_block": [{"piece": piece, **{f"{k}_s": c.get(k, 0.0) for k in BLOCK_CATEGORIES}}
+        out = {
+            "categories": list(self.categories),
+            "per_block": [{"piece": piece, **{f"{k}_s": c.get(k, 0.0) for k in self.block_categories}}
                           for piece, c in self.blocks],
             "average_per_block": {f"{k}_s": v for k, v in self.average().items()},
-            "total": {**{f"{k}_s": self.total.get(k, 0.0) for k in CATEGORIES}, "idle_s": self.idle},
+            "total": {**{f"{k}_s": self.total.get(k, 0.0) for k in self.categories}, "idle_s": self.idle},
             "assembly_time_s": self.assembly_time,
         }
+        if self.block_categories != BLOCK_CATEGORIES:
+            out["block_categories"] = list(self.block_categories)
+        return out
 
 
 def time_split(records: Sequence[MotionRecord], t0: float = 0.0, t1: float | None = None) -> TimeSplit:

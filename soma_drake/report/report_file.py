@@ -12,7 +12,10 @@ Keys (SI units unless the name says otherwise; null where a figure was not measu
     final_blocks               [{"model", "piece", "X_WB": 4x4}] as the plant has them at the end
     per_block                  [{"model", "piece", "position_error_mm", "angle_error_deg", "ok"}]
     time_split                 {"categories", "per_block": [{"piece", "grasp_s", "move_s", "return_s",
-                               "regrasp_s"}], "average_per_block", "total", "assembly_time_s"}
+                               "regrasp_s"}], "average_per_block", "total", "assembly_time_s"}; the
+                               closed loop's also "perception_s" and "recovery_s" per block and in
+                               "total" (no "survey_s": survey motions are perception) and
+                               "block_categories" (see report.loop_split)
     motions                    [{"label", "kind", "piece", "move_index", "t_start_s", "t_end_s",
                                "path_length_m", "phases": [{"name", "t0_s", "t1_s"}]}]
     placement_errors           (when the run was monitored by a PlacementLog) per block-carrying
@@ -110,11 +113,12 @@ def write_outputs(out_dir: Path | str, report: Mapping, split: TimeSplit | None 
 def write_run(out_dir: Path | str, *, controller, root_context, plant, planned: Mapping[str, np.ndarray],
               wall_time_s: float, planning_time_ms: float | None, min_clearance_m: float | None,
               pieces: Iterable | None = None, unit: float | None = None, replay=None, extra: Mapping | None = None,
-              title: str = "", placements=None) -> tuple[dict, dict[str, Path]]:
+              title: str = "", placements=None, split: TimeSplit | None = None) -> tuple[dict, dict[str, Path]]:
     """The whole output stage of a run, from the live simulation objects: the controller's
     schedule (up to the context's time) as records, the blocks read from `plant`, errors at
     the blocks' centres (given `pieces` and `unit`), then report.json, the PNG and the
-    replay. `placements` (a PlacementLog that monitored the run) adds "placement_errors".
+    replay. `placements` (a PlacementLog that monitored the run) adds "placement_errors";
+    `split` replaces the time split of the records (the closed loop's, `report.loop_split`).
     Returns (report, paths)."""
     from soma_drake.report.block_errors import piece_centres, read_final_blocks
     from soma_drake.report.records import records_from_schedule
@@ -123,7 +127,8 @@ def write_run(out_dir: Path | str, *, controller, root_context, plant, planned: 
     final = read_final_blocks(plant, plant.GetMyContextFromRoot(root_context))
     centres = piece_centres(pieces, unit) if pieces is not None and unit is not None else None
     report = build_report(records, final, planned, centres=centres, wall_time_s=wall_time_s,
-                          planning_time_ms=planning_time_ms, min_clearance_m=min_clearance_m, extra=extra)
+                          planning_time_ms=planning_time_ms, min_clearance_m=min_clearance_m, extra=extra,
+                          split=split)
     if placements is not None:
         report["placement_errors"] = placements.finish(root_context)
     return report, write_outputs(out_dir, report, replay=replay, title=title)

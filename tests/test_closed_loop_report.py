@@ -63,8 +63,8 @@ def truth_run(vl, tmp_path_factory):  # noqa: F811
 def test_outlines_are_the_creases_of_the_cubes_union():
     # A box of a x b x c units has 4 (a + b + c) unit edges; the V (an L of three cubes) an
     # L-hexagon of perimeter 8 top and bottom and six vertical edges.
-    for cells, n in (([(0, 0, 0)], 12), ([(0, 0, 0), (1, 0, 0)], 16), ([(0, 0, 0), (1, 0, 0), (0, 1, 0), (1, 1, 0)], 20),
-                     (SOMA["V"].cells, 22)):
+    square = [(0, 0, 0), (1, 0, 0), (0, 1, 0), (1, 1, 0)]
+    for cells, n in (([(0, 0, 0)], 12), ([(0, 0, 0), (1, 0, 0)], 16), (square, 20), (SOMA["V"].cells, 22)):
         start, end = outline_segments(cells, 0.025, grow=0.0)
         assert start.shape == end.shape == (3, n), cells
         lengths = np.linalg.norm(end - start, axis=0)
@@ -105,9 +105,10 @@ def test_loop_split_puts_each_second_into_one_category():
                _place("move 3 (preposition V)", "V", 2, 13.0, kind="preposition"),
                _place("move 4 (place L)", "L", 3, 18.0), _place("move 5 (place V)", "V", 4, 23.0),
                MotionRecord("home", "home", None, None, 28.5, 30.0)]
-    timeline = ((0.0, "SURVEY_BLOCKS", ""), (3.0, "PLAN", ""), (3.0, "EXECUTE", ""), (8.0, "VERIFY", "move 1 (place L)"),
-                (8.0, "EXECUTE", "L within 0.2 mm / 0.0 deg"), (13.0, "VERIFY", "move 2 (place V)"),
-                (13.0, "EXECUTE", "V within 0.5 mm / 0.0 deg"), (13.0, "RECOVER", "final look: L 8.0 mm / 0.0 deg from"),
+    timeline = ((0.0, "SURVEY_BLOCKS", ""), (3.0, "PLAN", ""), (3.0, "EXECUTE", ""),
+                (8.0, "VERIFY", "move 1 (place L)"), (8.0, "EXECUTE", "L within 0.2 mm / 0.0 deg"),
+                (13.0, "VERIFY", "move 2 (place V)"), (13.0, "EXECUTE", "V within 0.5 mm / 0.0 deg"),
+                (13.0, "RECOVER", "final look: L 8.0 mm / 0.0 deg from its planned pose"),
                 (13.0, "EXECUTE", "kept none; take out V; re-place L"), (23.0, "VERIFY", "move 4 (place L)"),
                 (23.0, "EXECUTE", "L within 0.3 mm / 0.0 deg"), (28.0, "VERIFY", "move 5 (place V)"),
                 (28.3, "EXECUTE", "V within 0.4 mm / 0.0 deg"), (28.3, "DONE", ""))
@@ -129,8 +130,9 @@ def test_loop_split_puts_each_second_into_one_category():
     data = split.to_json()
     assert data["categories"] == list(LOOP_CATEGORIES) and "perception_s" in data["per_block"][0]
     assert split_from_json(data).to_json() == data
-    (entry,) = recovery_entries([{"t": 13.0, "detected": "L 8.0 mm / 0.0 deg from its planned pose", "moves": 3,
-                                  "replaced": ["L"], "taken_out": ["V"]}], records, timeline, plan_moves=plan, made=made)
+    recovery = {"t": 13.0, "detected": "L 8.0 mm / 0.0 deg from its planned pose", "moves": 3, "replaced": ["L"],
+                "taken_out": ["V"]}
+    (entry,) = recovery_entries([recovery], records, timeline, plan_moves=plan, made=made)
     assert entry["piece"] == "L" and entry["where"] == "final look"
     assert [m["label"] for m in entry["moves_made"]] == ["move 3 (preposition V)", "move 4 (place L)",
                                                          "move 5 (place V)"]
@@ -212,7 +214,7 @@ def test_ground_truth_run_reports_the_moves_a_recovery_added(truth_run):
     rows = {row["piece"]: row for row in r["time_split"]["per_block"]}
     assert rows["L"]["recovery_s"] > 2.0 and rows["V"]["recovery_s"] > 4.0  # re-place L; take out and put back V
     assert r["time_split"]["total"]["recovery_s"] == pytest.approx(rec["extra_motion_s"], abs=1e-6)
-    assert r["time_split"]["total"]["perception_s"] == 0.0 or r["time_split"]["total"]["perception_s"] < 0.5
+    assert r["time_split"]["total"]["perception_s"] == 0.0  # the blocks read from the plant, at once
     assert r["captures"] == [] and r["replay_detections"] == []
     assert _pixels(out / "time_split.png", COLOURS["recovery"]) > 3000
     # The PNG drawn again from report.json's split is the same image.

@@ -67,7 +67,8 @@ def _safe(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name) or "capture"
 
 
-def draw_detections(meshcat, captures: Sequence, pieces, unit: float, *, grasped: Mapping[str, Sequence[float]] = {},
+def draw_detections(meshcat, captures: Sequence, pieces, unit: float, *,
+                    grasped: Mapping[str, Sequence[float]] | None = None,
                     rgba: Sequence[float] = OVERLAY_RGBA, prefix: str = PREFIX) -> list[dict]:
     """Draws the captures' detected blocks into `meshcat` (recording, see the module doc).
 
@@ -78,6 +79,7 @@ def draw_detections(meshcat, captures: Sequence, pieces, unit: float, *, grasped
     from pydrake.math import RigidTransform
 
     colour = Rgba(*rgba)
+    grasped = grasped or {}
     done = [c for c in captures if c.done]
     drawn = []
     for k, c in enumerate(done):

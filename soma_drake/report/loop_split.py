@@ -191,13 +191,12 @@ def recovery_entries(recoveries: Sequence[Mapping], records: Sequence[MotionReco
         def confirmed(p, after):
             return next((tc for tc, q in confirmations if q == p and tc >= after - _EPS), None)
 
-        last_place = {r.move_index: r for r in mine}
-        back = confirmed(piece, max([r.t_end for r in mine if _piece_of(r, made, []) == piece], default=t))
+        def last_end(p):  # the end of the last of its moves for block p
+            return max([r.t_end for r in mine if _piece_of(r, made, []) == p], default=t)
+
+        back = confirmed(piece, last_end(piece))
         group = {piece, *rec.get("replaced", ()), *rec.get("taken_out", ())} - {""}
-        ends = []
-        for p in group:
-            end = max([r.t_end for r in last_place.values() if _piece_of(r, made, []) == p], default=t)
-            ends.append(confirmed(p, end))
+        ends = [confirmed(p, last_end(p)) for p in group]
         restored = None if not ends or any(e is None for e in ends) else max(ends)
         entry = dict(rec)
         entry.update({
@@ -209,7 +208,7 @@ def recovery_entries(recoveries: Sequence[Mapping], records: Sequence[MotionReco
             "duration_s": None if back is None else back - t,
             "restored_t_s": restored,
             "restored_duration_s": None if restored is None else restored - t,
-            "extra_motion_s": sum(records[i].duration for i in extra if records[i] in mine),
+            "extra_motion_s": sum(records[i].duration for i in extra if any(records[i] is r for r in mine)),
         })
         out.append(entry)
     return out

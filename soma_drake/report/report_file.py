@@ -22,7 +22,18 @@ Keys (SI units unless the name says otherwise; null where a figure was not measu
                                motion: the block's in-hand error at grasp and release, its world
                                error after release, opening, retreat and at the end, and the later
                                moves that disturbed it (see report.placement_log)
-  plus whatever the caller passes in `extra` (scenario name, shape, gripper, seed, ...).
+  plus whatever the caller passes in `extra` (scenario name, shape, gripper, seed, ...); the closed
+  loop (`soma_drake.closed_loop`) passes:
+    perception, planner_state, planner_error, state_timeline [{"t", "state", "note"}]
+    recoveries                 [{"t", "detected", "action", "replaced", "taken_out", "moves", "planning_ms",
+                               "piece", "where", "moves_made", "back_in_place_t_s", "duration_s",
+                               "restored_t_s", "restored_duration_s", "extra_motion_s"}]
+                               (report.loop_split.recovery_entries)
+    captures                   the wrist captures (depth): [{"serial", "name", "t_capture_s", "t_done_s",
+                               "blocks": [{"piece", "label", "x", "y", "yaw", ...}], "issues"}]
+    replay_detections          the outlines drawn into the replay: [{"path", "capture", "piece",
+                               "t_show_s", "t_hide_s"}]
+    perception_time_s, planning_wall_time_s, motion_wall_time_s   wall time of the planner's parts
 """
 
 from __future__ import annotations

@@ -90,8 +90,9 @@ def plot_time_split(split: TimeSplit, path: Path | str, *, title: str = "", size
         unassigned = {k: split.total.get(k, 0.0) - sum(c.get(k, 0.0) for _, c in split.blocks)
                       for k in ("perception", "recovery")}
         note = (f"perception {split.total.get('perception', 0.0):.1f} s "
-                f"({unassigned['perception']:.1f} s at no block: overview, way back), "
-                f"recovery {split.total.get('recovery', 0.0):.1f} s; mean per placed block: grasp {avg['grasp']:.2f} s, "
+                f"({unassigned['perception']:.1f} s at no block: overview, way home), "
+                f"recovery {split.total.get('recovery', 0.0):.1f} s; "
+                f"mean per placed block: grasp {avg['grasp']:.2f} s, "
                 f"move {avg['move']:.2f} s, return {avg['return']:.2f} s; idle {split.idle:.1f} s")
         fig.text(0.5, 0.025, note, ha="center", fontsize=9)
         handles = [Patch(color=COLOURS[k], label=LABELS[k]) for k in run]
@@ -102,7 +103,8 @@ def plot_time_split(split: TimeSplit, path: Path | str, *, title: str = "", size
                            if split.total.get(k, 0.0))
         note = (f"mean per placed block: grasp {avg['grasp']:.2f} s, move {avg['move']:.2f} s, "
                 f"return {avg['return']:.2f} s; "
-                f"re-grasp total {avg['regrasp_total']:.1f} s; idle {split.idle:.1f} s" + (f"; {others}" if others else ""))
+                f"re-grasp total {avg['regrasp_total']:.1f} s; idle {split.idle:.1f} s"
+                + (f"; {others}" if others else ""))
         fig.text(0.5, 0.035, note, ha="center", fontsize=9)
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=len(categories), frameon=False, fontsize=10)
     path = Path(path)

@@ -21,6 +21,7 @@ from test_closed_loop import vl  # noqa: F401  (the two-block scenario fixture)
 
 from soma_drake.closed_loop import run_closed_loop
 from soma_drake.core.pieces import SOMA
+from soma_drake.core.poses import block_pose, cell_centres
 from soma_drake.report.detection_overlay import outline_segments
 from soma_drake.report.loop_split import loop_time_split, recovery_entries, viewed_piece
 from soma_drake.report.records import LOOP_CATEGORIES, MotionRecord
@@ -175,8 +176,9 @@ def test_depth_run_reports_perception_per_block_and_the_recovery(depth_run):
 
 
 @pytest.mark.slow
-def test_depth_run_replay_shows_each_detection_from_its_capture(depth_run):
+def test_depth_run_replay_shows_each_detection_from_its_capture(depth_run, vl):  # noqa: F811
     run, out = depth_run
+    scenario, _ = vl
     r = json.loads((out / "report.json").read_text())
     drawn = r["replay_detections"]
     captures = {c["name"]: c for c in r["captures"]}
@@ -195,6 +197,20 @@ def test_depth_run_replay_shows_each_detection_from_its_capture(depth_run):
         assert len(shown) == 1 and abs(shown[0] - 64 * d["t_show_s"]) <= 1  # a frame at 64 fps
         if d["t_hide_s"] is not None:
             assert d["t_hide_s"] > d["t_show_s"] and keys[-1]["value"] is False
+    # Each outline sits at its detection's pose: for the close-up of the L (not moved yet), the
+    # cubes there are the plant's cubes of the L where the scenario put it, to a few mm.
+    transforms = {c["path"]: np.array(c["matrix"]).reshape(4, 4).T for c in commands
+                  if c.get("type") == "set_transform" and c["path"].startswith("/drake/detections/")}
+    (path,) = [d["path"] for d in drawn if d["capture"] == "closeup_L" and d["piece"] == "L"]
+    seen = next(b for b in captures["closeup_L"]["blocks"] if b["piece"] == "L")
+    X_det = block_pose(SOMA["L"], seen["label"], seen["x"], seen["y"], seen["yaw"], scenario.unit)
+    np.testing.assert_allclose(transforms["/drake/" + path], X_det, atol=1e-9)
+    (start,) = [b for b in scenario.block_layout() if b[0].name == "L"]
+    X_true = block_pose(*start, scenario.unit)
+    seen_cubes = cell_centres(SOMA["L"], X_det, scenario.unit)
+    true_cubes = cell_centres(SOMA["L"], X_true, scenario.unit)
+    gaps = np.linalg.norm(seen_cubes[:, None] - true_cubes[None], axis=2).min(axis=1)
+    assert gaps.max() < 3e-3, gaps
     # The look at V after the nudge: its outline where the camera saw it, 12 mm from the survey's.
     look = next(b for b in captures["look V"]["blocks"] if b["piece"] == "V")
     survey = next(b for b in captures["closeup_V"]["blocks"] if b["piece"] == "V")

@@ -92,3 +92,26 @@ def test_no_believed_blocks_and_a_view_that_misses_the_build(build):
     away = look_at_pose([0.1, 0.35, 0.0], 0.25)  # the other side of the table
     chk = check_build(_view(placed, away), SOMA, placed, U)
     assert chk.ok and all(b.verdict == "unseen" for b in chk.blocks)
+
+
+def test_a_loose_block_beside_the_build_is_context_not_a_fault(build):
+    """A loose block lying 3 mm from the build's outline, given as context (the planner's
+    loose blocks), is part of the expected scene: no placed block is accused."""
+    placed, last, poses = build
+    X = placed[last].copy()
+    loose_piece = next(p.name for p in SOMA if p.name not in placed)
+    cells = SOMA[loose_piece].cells_array
+    X_loose = np.eye(4)
+    # beside the build's -y side, on the table, 3 mm clear of the nearest placed cube
+    ys = [float((cell_centres_of(p, Xp)[:, 1]).min()) for p, Xp in placed.items()]
+    X_loose[:3, 3] = [X[0, 3], min(ys) - U / 2 - 0.003 - (cells[:, 1].max() + 1) * U, 0.0]
+    truth = dict(placed, **{loose_piece: X_loose})
+    view = _view(truth, poses["above"], 2)
+    with_context = check_build(view, SOMA, placed, U, context={loose_piece: X_loose})
+    assert with_context.ok, with_context.describe()
+
+
+def cell_centres_of(piece, X):
+    from soma_drake.core.poses import cell_centres
+
+    return cell_centres(SOMA[piece], X, U)

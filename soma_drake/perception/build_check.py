@@ -153,17 +153,23 @@ def expected_depth(view: View, pieces: Mapping[str, Piece], believed: Mapping[st
 
 
 def check_build(view: View, pieces: Mapping[str, Piece], believed: Mapping[str, np.ndarray], unit: float,
-                config: BuildCheckConfig | None = None) -> BuildCheck:
+                config: BuildCheckConfig | None = None, *,
+                context: Mapping[str, np.ndarray] | None = None) -> BuildCheck:
     """Compares `view`'s depth with the expected scene of the blocks `believed` placed
-    (piece -> X_TB); see the module docstring."""
+    (piece -> X_TB); see the module docstring. `context` (piece -> X_TB): other blocks
+    believed on the table (the loose ones), part of the expected scene but not judged, so
+    that a loose block near the build is not taken for a placed one out of place."""
     import cv2
 
     cfg = config or BuildCheckConfig()
     if view.depth is None:
         raise ValueError(f"view {view.name!r} has no depth image")
-    names = list(believed)
-    if not names:
+    judged = list(believed)
+    if not judged:
         return BuildCheck()
+    scene = {p: X for p, X in (context or {}).items() if p not in believed}
+    scene.update(believed)
+    names = list(scene)
     intr = view.intrinsics
     H, W = view.depth.shape
     # The region of interest: the believed cubes' corners, grown, projected into the image.
@@ -180,15 +186,15 @@ def check_build(view: View, pieces: Mapping[str, Piece], believed: Mapping[str, 
     p_C = corners @ X_CT[:3, :3].T + X_CT[:3, 3]
     front = p_C[:, 2] > 1e-3
     if not np.any(front):
-        return BuildCheck(tuple(BlockVerdict(n, "unseen", 0, 0) for n in names))
+        return BuildCheck(tuple(BlockVerdict(n, "unseen", 0, 0) for n in judged))
     u = intr.fx * p_C[front, 0] / p_C[front, 2] + intr.cx
     v = intr.fy * p_C[front, 1] / p_C[front, 2] + intr.cy
     u0, u1 = int(max(0, np.floor(u.min()))), int(min(W, np.ceil(u.max()) + 1))
     v0, v1 = int(max(0, np.floor(v.min()))), int(min(H, np.ceil(v.max()) + 1))
     if u1 - u0 < 3 or v1 - v0 < 3:
-        return BuildCheck(tuple(BlockVerdict(n, "unseen", 0, 0) for n in names))
+        return BuildCheck(tuple(BlockVerdict(n, "unseen", 0, 0) for n in judged))
     vv, uu = np.mgrid[v0:v1, u0:u1]
-    E, hit, normal, rays = expected_depth(view, pieces, believed, unit, (u0, u1, v0, v1))
+    E, hit, normal, rays = expected_depth(view, pieces, scene, unit, (u0, u1, v0, v1))
     D = view.depth[v0:v1, u0:u1].astype(np.float64)
     finite = np.isfinite(E)
     # Expected edges: a depth step to a 4-neighbour, or a change of the surface hit.
@@ -217,7 +223,7 @@ def check_build(view: View, pieces: Mapping[str, Piece], believed: Mapping[str, 
     bad = cv2.morphologyEx(bad.astype(np.uint8), cv2.MORPH_OPEN, np.ones((k, k), np.uint8))
     n, labels, stats, _ = cv2.connectedComponentsWithStats(bad, connectivity=8)
     visible = {name: int(np.count_nonzero((hit == i) & usable)) for i, name in enumerate(names)}
-    against = {name: 0 for name in names}
+    against = {name: 0 for name in judged}
     regions = []
     d_all = rays.reshape(-1, 3)
     for k in range(1, n):
@@ -232,11 +238,11 @@ def check_build(view: View, pieces: Mapping[str, Piece], believed: Mapping[str, 
         # the one block whose cubes the measured points lie nearest (the block that moved
         # there), if any lies within attach_distance.
         behind = err[mask] > 0
-        owners = {names[i] for i in np.unique(hit[mask][behind]) if i >= 0}
+        owners = {names[i] for i in np.unique(hit[mask][behind]) if i >= 0 and names[i] in believed}
         if np.count_nonzero(~behind) >= cfg.min_area // 2:
             q_T = p_T[~behind]
             near = {}
-            for name, X, lo, hi in _cube_boxes(pieces, believed, unit):
+            for name, X, lo, hi in _cube_boxes(pieces, scene, unit):
                 X_BT = invert(X)
                 q = q_T @ X_BT[:3, :3].T + X_BT[:3, 3]
                 gap = np.linalg.norm(np.maximum(0.0, np.maximum(lo - q, q - hi)), axis=1)
@@ -244,14 +250,14 @@ def check_build(view: View, pieces: Mapping[str, Piece], believed: Mapping[str, 
             if near:
                 score = {n: float(np.median(g)) for n, g in near.items()}
                 nearest = min(score, key=score.get)
-                if score[nearest] < cfg.attach_distance:
+                if score[nearest] < cfg.attach_distance and nearest in believed:
                     owners.add(nearest)
         for name in owners:
             against[name] += area
         regions.append({"area_px": area, "pieces": sorted(owners), "mean_error_m": float(np.mean(err[mask])),
                         "centre_T": [float(c) for c in p_T.mean(axis=0)]})
     verdicts = []
-    for name in names:
+    for name in judged:
         if against[name] > 0:
             verdict = "wrong"
         elif visible[name] >= cfg.min_visible:

@@ -650,12 +650,14 @@ class PlannerSystem(LeafSystem):
 
     def _resurveyed(self, context, s: _State, t: float, det: Detections) -> _State:
         """The fresh survey of a depth recovery is in: the loose blocks where they lie now
-        (detections over the build's footprint are the build, not loose blocks), the ones
-        not seen again where they were; then RECOVER."""
+        (over the build's footprint only a block the check saw out of place, detected on its
+        own as its piece; anything else there is the build), the ones not seen again where
+        they were; then RECOVER."""
         base = self.scenario.layout()
         intact = set(s.placed) - set(s.wrong)
         seen = {b.piece: b for b in det.blocks
-                if b.piece not in intact and not self._in_build_area(s, b.X_TB(self.pieces, self.unit), margin=0.0)}
+                if b.piece not in intact and (b.piece in s.wrong or not self._in_build_area(
+                    s, b.X_TB(self.pieces, self.unit), margin=0.0))}
         kept = [b for b in (s.layout.blocks if s.layout is not None else ())
                 if b.piece not in seen and b.piece not in s.placed]
         layout = Layout(tuple(b.block_pose() for b in seen.values()) + tuple(kept), base.target_x, base.target_y,
@@ -811,7 +813,9 @@ class PlannerSystem(LeafSystem):
         w = time.perf_counter()
         views = self.GetInputPort("views").Eval(context)
         believed = self._believed(s, move)
-        chk = check_build(views[-1], self.pieces, believed, self.unit) if views else None
+        loose = {b.piece: b.X_TB(self.pieces[b.piece], self.unit) for b in (s.layout.blocks if s.layout else ())
+                 if b.piece not in believed}
+        chk = check_build(views[-1], self.pieces, believed, self.unit, context=loose) if views else None
         dt = time.perf_counter() - w
         verdict = chk.verdict(move.piece) if chk is not None else "unseen"
         s = dc.replace(s, perception_s=s.perception_s + dt)

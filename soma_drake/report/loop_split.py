@@ -176,7 +176,8 @@ def recovery_entries(recoveries: Sequence[Mapping], records: Sequence[MotionReco
     records = sorted(records, key=lambda r: r.t_start)
     extra = recovery_motions(records, plan_moves, made)
     confirmations = [(float(t), note.split(" ", 1)[0]) for t, state, note in timeline
-                     if state == "EXECUTE" and " within " in note]  # "V within 0.91 mm / 0.00 deg"
+                     if state == "EXECUTE" and (" within " in note or " as planned in the wrist view" in note)]
+    # ground truth: "V within 0.91 mm / 0.00 deg"; depth: "V as planned in the wrist view (12201 px)"
     notes = {round(float(t), 4): note for t, state, note in timeline if state == "RECOVER"}
     out = []
     for k, rec in enumerate(recoveries):

@@ -852,8 +852,9 @@ class PlannerSystem(LeafSystem):
 
     # ---- RECOVER ------------------------------------------------------------------------
     def _recover(self, context, s: _State, t: float) -> _State:
-        if self.perception == "depth" and not s.resurvey:
-            # A fresh survey first: where are the blocks the check saw out of place?
+        if self.perception == "depth" and s.wrong and not s.resurvey:
+            # A fresh survey first: where are the blocks the check saw out of place? (A block
+            # a look before its pickup found moved is already where that look saw it.)
             return self._go(s, "SURVEY_BLOCKS", t, "recovery: a fresh survey of the table", resurvey=True,
                             survey=None, survey_phase="")
         if self.perception == "depth":

@@ -113,6 +113,23 @@ def invert(X: np.ndarray) -> np.ndarray:
     return Xi
 
 
+#: Pixels a robot self-filter drops around the robot's own rendered pixels: a depth camera's
+#: flying pixels at the robot's outline mix its depth with the background's and are no object.
+ROBOT_MASK_MARGIN_PX = 2
+
+
+def robot_pixels(labels: np.ndarray, robot_labels, margin_px: int = ROBOT_MASK_MARGIN_PX) -> np.ndarray:
+    """(H, W) bool: the pixels of a label image showing one of `robot_labels`, grown by
+    `margin_px` (the robot self-filter of the wrist captures)."""
+    mask = np.isin(np.asarray(labels), np.asarray(robot_labels, dtype=np.int64))
+    if margin_px > 0 and mask.any():
+        import cv2
+
+        k = 2 * int(margin_px) + 1
+        mask = cv2.dilate(mask.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+    return mask
+
+
 @dataclass(frozen=True, eq=False)
 class View:
     """One camera image with what is needed to interpret it in the table frame.

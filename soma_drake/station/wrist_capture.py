@@ -21,7 +21,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import Context, Diagram
 
 from soma_drake.errors import ConfigError, PlanningError
-from soma_drake.perception.camera import CameraIntrinsics, View
+from soma_drake.perception.camera import CameraIntrinsics, View, robot_pixels
 from soma_drake.perception.camera_models import rendered_intrinsics
 from soma_drake.station.execution import arm_ik, station_arm
 from soma_drake.station.scenario import Scenario
@@ -116,7 +116,7 @@ class StationWristCapture:
         depth[~np.isfinite(depth)] = 0.0
         if self._label_port is not None:
             labels = self._label_port.Eval(self._context).data[:, :, 0]
-            depth[np.isin(labels, self._robot_labels)] = 0.0
+            depth[robot_pixels(labels, self._robot_labels)] = 0.0
         rgb = np.array(self._rgb_port.Eval(self._context).data)[:, :, :3]
         X_TC_rendered = (self._X_WT.inverse() @ self._X_WC_port.Eval(self._context)).GetAsMatrix4()
         return View(self._intrinsics, X_TC_rendered, depth=depth, rgb=rgb, name=name)

@@ -10,7 +10,8 @@ detector, ports and output, and adds:
     `max_views`, and all are fused); `expected` names the pieces that should be seen;
   * input `label_image` (optional): the robot's own pixels (`robot_labels`, the body
     indices the renderer labels them with) are dropped from the depth image, as a robot
-    self-filter does from its model;
+    self-filter does from its model (grown by `camera.ROBOT_MASK_MARGIN_PX`: the flying
+    pixels at the robot's outline);
   * output `capture_done` (int): the serial of the last capture processed, so the planner
     knows the `detections` output answers its request;
   * output `views` (tuple of `perception.camera.View`): the views those detections fused,
@@ -35,6 +36,7 @@ from soma_drake.core.pieces import SOMA
 from soma_drake.errors import PerceptionError
 from soma_drake.perception.camera import CameraIntrinsics
 from soma_drake.perception.results import TargetObservation
+from soma_drake.perception.camera import robot_pixels
 from soma_drake.perception.system import PerceptionSystem
 from soma_drake.perception.target_shape import TargetDetectorConfig, detect_target_shape
 from soma_drake.systems.controller import _Immutable
@@ -141,7 +143,7 @@ class TriggeredPerception(PerceptionSystem):
         if len(self._robot_labels) and self._label.HasValue(context):
             labels = self._label.Eval(context)
             if labels.width() == depth.shape[1] and labels.height() == depth.shape[0]:
-                depth[np.isin(np.array(labels.data)[:, :, 0], self._robot_labels)] = 0.0
+                depth[robot_pixels(np.array(labels.data)[:, :, 0], self._robot_labels)] = 0.0
 
 
 __all__ = ["CaptureRequest", "TargetSeen", "TriggeredPerception"]

@@ -484,8 +484,14 @@ def test_ctrl_c_stops_a_hopeless_solve_with_exit_130(tmp_path, problem):
     if problem == "dominoes" and not compiled_kernel_available():
         pytest.skip("C exact-cover kernel not built")
     shape, pieces = _domino_files(tmp_path) if problem == "dominoes" else _slab_files(tmp_path)
+    def as_from_a_terminal():
+        # Ctrl-C in a fresh terminal: SIGINT neither ignored nor blocked, whatever an earlier
+        # test in this process left behind (ignored and blocked signals are inherited by exec).
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
     p = subprocess.Popen([sys.executable, "-m", "soma_drake", "solve", str(shape), "--pieces", str(pieces)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=as_from_a_terminal)
     try:
         warning = p.stderr.readline()  # printed just before the search starts
         assert warning.startswith("python -m soma_drake solve: warning: shape "), warning

@@ -193,7 +193,6 @@ def check_build(view: View, pieces: Mapping[str, Piece], believed: Mapping[str, 
     v0, v1 = int(max(0, np.floor(v.min()))), int(min(H, np.ceil(v.max()) + 1))
     if u1 - u0 < 3 or v1 - v0 < 3:
         return BuildCheck(tuple(BlockVerdict(n, "unseen", 0, 0) for n in judged))
-    vv, uu = np.mgrid[v0:v1, u0:u1]
     E, hit, normal, rays = expected_depth(view, pieces, scene, unit, (u0, u1, v0, v1))
     D = view.depth[v0:v1, u0:u1].astype(np.float64)
     finite = np.isfinite(E)

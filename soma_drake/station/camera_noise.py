@@ -29,44 +29,46 @@ def _frame_rng(seed: int, scenario_seed: int, time: float, fps: float) -> np.ran
     return np.random.default_rng([int(seed), int(scenario_seed), frame])
 
 
-class DepthNoiseSystem(LeafSystem):
+class _ImageNoiseSystem(LeafSystem):
+    """`{port}_in` (an ideal image) -> `{port}` (the same frame with its sensor noise); the
+    subclass says how one frame's noise is applied (`_apply`)."""
+
+    def __init__(self, port: str, image, config, *, fps: float, scenario_seed: int):
+        super().__init__()
+        self._config, self._fps, self._seed = config, float(fps), int(scenario_seed)
+        self._in = self.DeclareAbstractInputPort(f"{port}_in", AbstractValue.Make(image))
+        self.DeclareAbstractOutputPort(
+            port, lambda: AbstractValue.Make(type(image)(image.width(), image.height())), self._calc,
+            prerequisites_of_calc={self.time_ticket(), self.input_port_ticket(self._in.get_index())})
+
+    def _calc(self, context, output):
+        rng = _frame_rng(self._config.seed, self._seed, context.get_time(), self._fps)
+        self._apply(self._in.Eval(context).data, output.get_mutable_value().mutable_data, rng)
+
+
+class DepthNoiseSystem(_ImageNoiseSystem):
     """`depth_image_in` (ImageDepth32F, ideal) -> `depth_image` (the same with sensor noise)."""
 
     def __init__(self, intrinsics: CameraIntrinsics, config: DepthNoiseConfig, *, fps: float, scenario_seed: int = 0):
-        super().__init__()
-        self._intrinsics, self._config, self._fps, self._seed = intrinsics, config, float(fps), int(scenario_seed)
-        w, h = intrinsics.width, intrinsics.height
-        self._in = self.DeclareAbstractInputPort("depth_image_in", AbstractValue.Make(ImageDepth32F(w, h)))
-        self.DeclareAbstractOutputPort(
-            "depth_image", lambda: AbstractValue.Make(ImageDepth32F(w, h)), self._calc,
-            prerequisites_of_calc={self.time_ticket(), self.input_port_ticket(self._in.get_index())})
+        self._intrinsics = intrinsics
+        super().__init__("depth_image", ImageDepth32F(intrinsics.width, intrinsics.height), config, fps=fps,
+                         scenario_seed=scenario_seed)
 
-    def _calc(self, context, output):
-        clean = self._in.Eval(context)
-        depth = np.array(clean.data[:, :, 0], dtype=np.float32)
+    def _apply(self, clean, out, rng):
+        depth = np.array(clean[:, :, 0], dtype=np.float32)
         depth[~np.isfinite(depth)] = 0.0  # too near / too far: no measurement
-        rng = _frame_rng(self._config.seed, self._seed, context.get_time(), self._fps)
-        noisy = apply_depth_noise(depth, self._intrinsics, self._config, rng)
-        output.get_mutable_value().mutable_data[:, :, 0] = noisy
+        out[:, :, 0] = apply_depth_noise(depth, self._intrinsics, self._config, rng)
 
 
-class ColorNoiseSystem(LeafSystem):
+class ColorNoiseSystem(_ImageNoiseSystem):
     """`rgb_image_in` (ImageRgba8U, ideal) -> `rgb_image` (lighting change and pixel noise)."""
 
     def __init__(self, width: int, height: int, config: ColorNoiseConfig, *, fps: float, scenario_seed: int = 0):
-        super().__init__()
-        self._config, self._fps, self._seed = config, float(fps), int(scenario_seed)
-        self._in = self.DeclareAbstractInputPort("rgb_image_in", AbstractValue.Make(ImageRgba8U(width, height)))
-        self.DeclareAbstractOutputPort(
-            "rgb_image", lambda: AbstractValue.Make(ImageRgba8U(width, height)), self._calc,
-            prerequisites_of_calc={self.time_ticket(), self.input_port_ticket(self._in.get_index())})
+        super().__init__("rgb_image", ImageRgba8U(width, height), config, fps=fps, scenario_seed=scenario_seed)
 
-    def _calc(self, context, output):
-        clean = self._in.Eval(context)
-        rng = _frame_rng(self._config.seed, self._seed, context.get_time(), self._fps)
-        out = output.get_mutable_value().mutable_data
-        out[:, :, :3] = apply_color_noise(clean.data[:, :, :3], self._config, rng)
-        out[:, :, 3] = clean.data[:, :, 3]
+    def _apply(self, clean, out, rng):
+        out[:, :, :3] = apply_color_noise(clean[:, :, :3], self._config, rng)
+        out[:, :, 3] = clean[:, :, 3]
 
 
 __all__ = ["ColorNoiseSystem", "DepthNoiseSystem"]

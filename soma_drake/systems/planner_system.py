@@ -148,7 +148,7 @@ class _State(_Immutable):
     detections: Detections | None = None  # what the survey saw
     looked: int = -1  # the move (index) whose block was looked at again (relook)
     look_phase: str = ""
-    check_phase: str = ""  # depth VERIFY: "", "wait", "move", "still", "wait_again"
+    check_phase: str = ""  # depth VERIFY: "", "wait", "still", "wait_again"
     checks: tuple = ()  # build checks from the wrist view (dicts)
     resurvey: bool = False  # depth RECOVER: a fresh survey is under way, RECOVER follows it
     wrong: tuple = ()  # pieces the last build check saw out of place
@@ -638,15 +638,18 @@ class PlannerSystem(LeafSystem):
                                 f"({'; '.join(i.message for i in det.issues) or 'no issue reported'})")
         layout = Layout(tuple(b.block_pose() for b in det.blocks), base.target_x, base.target_y, base.target_yaw,
                         base.unit)
-        s = dc.replace(s, layout=layout, survey_phase="done", detections=det)
-        # Back to the initial joints, where the moves' transits are made from (a transit straight
-        # from a camera pose can fold the wrist into the forearm); it plays while the plan is made.
-        w = time.perf_counter()
-        motion = self.mm.joint_move(self.mm.q_home, s.end, kind="survey", label="survey done")
-        s = self._hand_over(dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w), [motion],
-                            self._scene(context, s), t)
+        s = self._survey_done(context, dc.replace(s, layout=layout, survey_phase="done", detections=det), t)
         n_views = s.capture.serial - int((s.target or {}).get("captures", 0))  # the target's views not counted
         return self._go(s, "PLAN", t, f"{len(layout.blocks)} blocks detected in {n_views} views")
+
+    def _survey_done(self, context, s: _State, t: float) -> _State:
+        """Back to the initial joints, where the moves' transits are made from (a transit
+        straight from a camera pose can fold the wrist into the forearm); it plays while the
+        plan is made."""
+        w = time.perf_counter()
+        motion = self.mm.joint_move(self.mm.q_home, s.end, kind="survey", label="survey done")
+        return self._hand_over(dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w), [motion],
+                               self._scene(context, s), t)
 
     def _resurveyed(self, context, s: _State, t: float, det: Detections) -> _State:
         """The fresh survey of a depth recovery is in: the loose blocks where they lie now
@@ -662,11 +665,7 @@ class PlannerSystem(LeafSystem):
                 if b.piece not in seen and b.piece not in s.placed]
         layout = Layout(tuple(b.block_pose() for b in seen.values()) + tuple(kept), base.target_x, base.target_y,
                         base.target_yaw, base.unit)
-        s = dc.replace(s, layout=layout, survey_phase="done", detections=det)
-        w = time.perf_counter()
-        motion = self.mm.joint_move(self.mm.q_home, s.end, kind="survey", label="survey done")
-        s = self._hand_over(dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w), [motion],
-                            self._scene(context, s), t)
+        s = self._survey_done(context, dc.replace(s, layout=layout, survey_phase="done", detections=det), t)
         return self._go(s, "RECOVER", t, f"fresh survey: {', '.join(sorted(seen)) or 'no'} loose blocks seen")
 
     # ---- EXECUTE ------------------------------------------------------------------------
@@ -774,16 +773,22 @@ class PlannerSystem(LeafSystem):
         X = self._truth(context)[move.piece]
         chk = check_placement(self.pieces[move.piece], move.release_X_TB, X, self._centres[move.piece], unit=self.unit,
                               position_tolerance=self._tol[0], angle_tolerance=self._tol[1])
-        s = dc.replace(s, perception_s=s.perception_s + time.perf_counter() - w)
-        placed = s.placed + ((move.piece,) if move.kind == "place" and move.piece not in s.placed else ())
-        layout = s.layout
-        if move.release_pose is not None and layout is not None and chk.ok:  # put down on a table spot
-            layout = layout.with_block(move.release_pose)
-        s = dc.replace(s, current=None, placed=placed, layout=layout)
+        s = dc.replace(s, perception_s=s.perception_s + time.perf_counter() - w, current=None)
+        s = self._placed(s, move, confirmed=chk.ok)
         if chk.ok:
             return self._go(s, "EXECUTE", t, f"{move.piece} within {1e3 * chk.position_error:.2f} mm / "
                                              f"{math.degrees(chk.angle_error):.2f} deg")
         return self._go(s, "RECOVER", t, f"after move {len(s.made)}: {chk.describe()}", error=chk.describe())
+
+    def _placed(self, s: _State, move: Move, *, confirmed: bool) -> _State:
+        """The state after `move` played: a placed block joins the build (a wrong one too, so
+        that the recovery finds it there); a block put down on a table spot is loose there
+        once confirmed."""
+        placed = s.placed + ((move.piece,) if move.kind == "place" and move.piece not in s.placed else ())
+        layout = s.layout
+        if confirmed and move.release_pose is not None and layout is not None:
+            layout = layout.with_block(move.release_pose)
+        return dc.replace(s, placed=placed, layout=layout)
 
     def _believed(self, s: _State, move: Move) -> dict[str, np.ndarray]:
         """piece -> X_TB of the blocks that should stand in the build (and the one the
@@ -801,8 +806,6 @@ class PlannerSystem(LeafSystem):
             request = CaptureRequest(s.capture.serial + 1, True, (), f"check {move.piece}")
             return dc.replace(s, capture=request, check_phase="wait" if s.check_phase == "" else "wait_again",
                               wait_until=t)
-        if s.check_phase == "move":
-            return s  # unreachable: "move" hands over and goes to "still" at once
         if self.GetInputPort("capture_done").Eval(context) != s.capture.serial:
             if t - s.wait_until > self._detection_timeout:
                 raise PlanningError(f"check of {move.piece}: no wrist view {self._detection_timeout:.1f} s after "
@@ -834,18 +837,12 @@ class PlannerSystem(LeafSystem):
                   "regions": list(chk.regions) if chk is not None else [], "time_ms": 1e3 * dt}
         wrong = tuple(b.piece for b in chk.blocks if b.verdict == "wrong") if chk is not None else ()
         s = dc.replace(s, check_phase="", checks=s.checks + (record,), current=None)
+        s = self._placed(s, move, confirmed=not wrong)
         if not wrong:
-            placed = s.placed + ((move.piece,) if move.kind == "place" and move.piece not in s.placed else ())
-            layout = s.layout
-            if move.release_pose is not None and layout is not None:  # put down on a table spot
-                layout = layout.with_block(move.release_pose)
-            s = dc.replace(s, placed=placed, layout=layout)
             seen = next(b for b in chk.blocks if b.piece == move.piece).visible_px if chk is not None else 0
             note = (f"{move.piece} as planned in the wrist view ({seen} px)" if verdict == "ok" else
                     f"{move.piece} not seen by the wrist view: unconfirmed")
             return self._go(s, "EXECUTE", t, note)
-        if move.kind == "place" and move.piece not in s.placed:
-            s = dc.replace(s, placed=s.placed + (move.piece,))
         first = wrong[0]
         err = f"{first} out of place in the wrist view ({chk.describe()})"
         return self._go(s, "RECOVER", t, f"after move {len(s.made)}: {err}", error=err, wrong=wrong)

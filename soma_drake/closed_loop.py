@@ -73,7 +73,7 @@ def make_closed_loop(scenario, perception: str = "ground_truth", *, meshcat=None
     the target from the scenario's example assembly (`target_model`, which must be set):
     from the plant's mock-up bodies (ground truth) or with the wrist camera, the
     perception's `target` output wired to the planner."""
-    from soma_drake.station.sim_station import make_simulator, make_station, station_plant
+    from soma_drake.station.sim_station import make_simulator, make_station, scenario_up_axes, station_plant
     from soma_drake.systems.controller import connect_to_station, make_motion_controller
     from soma_drake.systems.planner_system import PlannerSystem, block_body_indices
 
@@ -85,7 +85,8 @@ def make_closed_loop(scenario, perception: str = "ground_truth", *, meshcat=None
     elif "cam_wrist" not in scenario.cameras:
         raise ConfigError(f"closed loop: --perception {perception} needs the scenario's wrist camera 'cam_wrist'")
     builder = DiagramBuilder()
-    station = builder.AddNamedSystem("station", make_station(scenario, meshcat=meshcat))
+    station = builder.AddNamedSystem("station", make_station(scenario, meshcat=meshcat,
+                                                             block_up_axes=scenario_up_axes(scenario, strategy)))
     controller = builder.AddNamedSystem("controller", make_motion_controller(scenario, limits=scenario.arm_limits))
     connect_to_station(builder, controller, station)
     plant = station_plant(station)

@@ -115,3 +115,33 @@ def cell_centres_of(piece, X):
     from soma_drake.core.poses import cell_centres
 
     return cell_centres(SOMA[piece], X, U)
+
+
+# ---- locating a block the check saw out of place (perception.build_locate) ------------------
+@pytest.mark.parametrize("pose, move", [("above", (0.0, -0.003, 0.0)), ("above", (0.002, 0.002, 0.0)),
+                                        ("above", (0.0, 0.0, 3.0)), ("oblique", (0.0, -0.003, 0.0)),
+                                        ("oblique", (-0.0025, 0.0015, 0.0)), ("oblique", (0.0, 0.0, -3.0))])
+def test_a_block_off_its_place_is_located_from_the_view(build, pose, move):
+    """The fit finds the block where the rendered scene has it, to well inside the
+    placement tolerance, and with it the check finds the block in place."""
+    from soma_drake.core.partial_build import pose_error
+    from soma_drake.perception.build_locate import locate_block
+
+    placed, last, poses = build
+    dx, dy, dyaw = move
+    truth = _moved(placed, last, dx=dx, dy=dy, dyaw=math.radians(dyaw))
+    view = _view(truth, poses[pose], 4)
+    fit = locate_block(view, SOMA, placed, last, U)
+    assert fit.improved and all(fit.observable), fit.describe()
+    centre = (SOMA[last].cells_array + 0.5).mean(axis=0) * U
+    dist, angle = pose_error(truth[last], fit.X_TB, centre)
+    assert dist < 0.0006 and angle < math.radians(1.0), (fit.describe(), dist, math.degrees(angle))
+    assert check_build(view, SOMA, {**placed, last: fit.X_TB}, U).verdict(last) == "ok"
+
+
+def test_a_block_in_place_is_located_where_it_is(build):
+    from soma_drake.perception.build_locate import locate_block
+
+    placed, last, poses = build
+    fit = locate_block(_view(placed, poses["oblique"], 6), SOMA, placed, last, U)
+    assert math.hypot(*fit.offset[:2]) < 0.0005 and abs(fit.offset[2]) < math.radians(0.5), fit.describe()

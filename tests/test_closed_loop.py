@@ -224,7 +224,7 @@ def test_depth_confirms_each_placement_from_the_wrist_view_and_finds_a_block_tak
     assert len(state.recoveries) == 1 and state.recoveries[0]["detected"].startswith("L out of place")
     notes = [n for _, m, n in state.timeline]
     assert "recovery: a fresh survey of the table" in notes
-    assert [c["verdict"] for c in state.checks[1:]] == ["ok", "ok"]
+    assert [(c["piece"], c["verdict"]) for c in state.checks[1:]] == [("L", "ok"), ("V", "ok"), ("", "ok")]
     assert [(m.kind, m.piece) for m in state.made] == [("place", "L"), ("place", "L"), ("place", "V")]
     # The second L was picked where it lay after being taken away from its place (10 cm along y).
     placed_at = cell_centres(SOMA["L"], state.made[0].release_X_TB, scenario.unit).mean(axis=0)
@@ -234,3 +234,69 @@ def test_depth_confirms_each_placement_from_the_wrist_view_and_finds_a_block_tak
     place = {m.piece: m.release_X_TB for m in state.made if m.kind == "place"}
     for p in ("V", "L"):
         assert check_placement(SOMA[p], place[p], final[p], unit=scenario.unit).ok, p
+
+
+def test_depth_locates_a_block_off_its_place_in_the_build_and_places_it_again(vl):
+    """Depth: the V is pushed 3.5 mm across the L it stands on just as the view that should
+    confirm it is taken. The check sees it off; a fit of the V in the same view finds where it
+    is (`perception.build_locate`), no fresh survey is needed, and the V is taken from there
+    and put down again where the plan wants it; its own view then confirms it."""
+    scenario, _ = vl
+    loop = make_closed_loop(scenario, "depth")
+    sim, root = loop.simulator, loop.simulator.get_mutable_context()
+    sim.Initialize()
+    plant = station_plant(loop.station)
+    pushed_at = None
+    while root.get_time() < 90.0:
+        sim.AdvanceTo(root.get_time() + 0.02)
+        st, ps = loop.status(root), loop.planner_state(root)
+        if pushed_at is None and ps.mode == "VERIFY" and ps.check_phase == "wait" and ps.current.piece == "V":
+            _push(plant, root, "V", [0.0, 0.0035, 0.0])
+            pushed_at = root.get_time()
+        if st.finished and loop.controller.status(root).done:
+            break
+    sim.AdvanceTo(root.get_time() + 0.5)
+    state = loop.planner_state(root)
+    assert pushed_at is not None and state.mode == "DONE", state.timeline
+    check = next(c for c in state.checks if c["piece"] == "V")
+    assert check["verdict"] == "wrong" and check["t"] >= pushed_at
+    fit = next(f for f in check["located"] if f["piece"] == "V")
+    assert fit["explains_view"] and fit["offset"][1] == pytest.approx(0.0035, abs=0.0008), fit
+    assert len(state.recoveries) == 1
+    first = state.recoveries[0]
+    assert "located in the wrist view" in first["detected"] and first["replaced"] == ["V"], first
+    notes = [n for _, m, n in state.timeline]
+    assert "recovery: a fresh survey of the table" not in notes
+    assert [(m.kind, m.piece) for m in state.made] == [("place", "L"), ("place", "V"), ("place", "V")]
+    # Taken again where the fit found it: the pickup frame moved with the block across the
+    # grasp axis y_G (along it the closing pads centre the block).
+    moved = state.made[2].pickup_X_TG[:3, 3] - state.made[1].release_X_TG[:3, 3]
+    y_G = state.made[2].pickup_X_TG[:3, 1]
+    across = moved - (moved @ y_G) * y_G
+    push = np.array([0.0, 0.0035])
+    np.testing.assert_allclose(across[:2], push - (push @ y_G[:2]) * y_G[:2], atol=8e-4)
+    assert [(c["piece"], c["verdict"]) for c in state.checks[-2:]] == [("V", "ok"), ("", "ok")]  # + the final look
+    final = _final(loop, root)
+    place = {m.piece: m.release_X_TB for m in state.made if m.kind == "place"}
+    for p in ("V", "L"):
+        assert check_placement(SOMA[p], place[p], final[p], unit=scenario.unit).ok, p
+
+
+def test_depth_recovers_from_a_scenario_fault_through_the_command_line(vl, tmp_path, capsys):
+    """The CI loop with an injected fault, as a user runs it: two blocks, wrist depth with the
+    station's sensor noise, and a scenario `faults:` entry that pushes the V 4 mm across the L
+    once the arm has left it. The wrist views see it off (its own check or the final look at
+    the whole build), locate it in the build, and it is re-placed without a reset; the plant
+    then has both blocks in place."""
+    scenario, text = vl
+    faulty = text[:-1] + ", faults: [!Nudge {after_release: 2, block: V, dx: 0.0, dy: 0.004, arm_clearance: 0.05}]}"
+    code = main(["--scenario_text", faulty, "--out", str(tmp_path), "--no-replay"])  # depth is the default
+    out = capsys.readouterr().out
+    assert code == 0 and "success: vl" in out, out
+    r = json.loads((tmp_path / "report.json").read_text())
+    assert r["perception"] == "depth" and r["planner_state"] == "DONE" and not r["timed_out"]
+    (fault,) = r["faults"]
+    assert fault["kind"] == "nudge" and fault["block"] == "block_V", fault
+    assert len(r["recoveries"]) >= 1 and "located in the wrist view" in r["recoveries"][0]["detected"], r["recoveries"]
+    assert r["recoveries"][0]["replaced"] == ["V"]
+    _check_built(r, scenario.unit)

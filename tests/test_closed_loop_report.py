@@ -159,9 +159,9 @@ def test_depth_run_reports_perception_per_block_and_the_recovery(depth_run):
     assert sum(split["total"][f"{k}_s"] for k in split["categories"] + ["idle"]) == \
         pytest.approx(split["assembly_time_s"], abs=1e-6)
     # The captures the planner asked for, and which of them the perception answered.
-    # (each placement confirmed by a wrist view: "check L", "check V")
+    # (each placement confirmed by a wrist view: "check L", "check V"; then the whole build)
     assert [c["name"] for c in r["captures"]] == ["overview", "closeup_L", "closeup_V", "look L", "check L", "look V",
-                                                  "check V"]
+                                                  "check V", "final look"]
     assert all(c["t_done_s"] >= c["t_capture_s"] for c in r["captures"])
     # The recovery: the V seen 12 mm off by the look before its pickup, its move re-made from there.
     (rec,) = r["recoveries"]

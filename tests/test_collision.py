@@ -289,6 +289,27 @@ def test_scene_carries_over_grasp_must_find_the_block_and_motions_must_join():
     assert [f.kind for f in jumps] == ["jump"] and jumps[0].motion == "home"
 
 
+@pytest.mark.parametrize("axis", [1, 0])
+def test_a_block_off_along_the_grasp_axis_is_centred_by_the_pads_one_off_across_it_is_not_taken(axis):
+    """The gripper closes 3 mm from where the block lies: along the grasp axis y_G (the pads
+    push it between them, as a re-grasp of a block found off in the build does) that is a
+    grasp; across it (x_G) the block is not where the gripper takes it."""
+    scenario, checker, ik = _tools()
+    X_grasp, width = grasp_pose(scenario)
+    g = scenario.gripper_config()
+    X_off = shifted(X_grasp, 0.003 * X_grasp.rotation().matrix()[:, axis])
+    b = MotionBuilder(ik, shifted(X_off, [0, 0, 0.06]), scenario.arm_initial_q(), g.opening_for(width))
+    b.line("descend", 0.6, [0, 0, -0.06]).line("close", 0.4, opening=width - 0.006).line("lift", 0.6, [0, 0, 0.06])
+    close = b.time_of("close")
+    # the block held as if it had been centred between the pads
+    motion = b.build("move 1 (place T)", [grasp_attachment(checker, X_grasp, close.t1, b.t[-1])])
+    grasp = [f for f in checker.check([motion]).failures if f.kind == "grasp"]
+    if axis == 1:
+        assert not grasp, grasp
+    else:
+        assert len(grasp) == 1 and "3.0 across the grasp axis, 0.0 along it" in grasp[0].message, grasp
+
+
 def test_adaptive_sampling_finds_the_dense_minimum_of_a_fast_near_miss():
     scenario, checker, ik = _tools()
     X_grasp, width = grasp_pose(scenario)

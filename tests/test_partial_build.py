@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from soma_drake.core.checker import check_plan
 from soma_drake.core.layout import Layout, random_layout
-from soma_drake.core.partial_build import (check_placement, plan_rest, planned_placements, pose_error, replace_move,
+from soma_drake.core.partial_build import (REGRASP_PAD_MARGIN, check_placement, plan_rest, planned_placements, pose_error, replace_move,
                                            replan_from_partial, resting_on, table_pose)
 from soma_drake.core.pieces import SOMA
 from soma_drake.core.planner import plan_assembly
@@ -102,7 +102,18 @@ def test_misplaced_block_is_replaced_with_its_release_grasp(cube_plan):
     first = rec.moves[0]
     assert first.piece == top and first.kind == "place"
     f = gripper_config("2dof").finger_offset
-    np.testing.assert_allclose(_X_TB(first, f), X, atol=1e-9)  # picked where it lies now
+    # Picked where it lies now: turned with it and, across the grasp axis y_G, moved with it;
+    # along y_G the pads go down where the plan had them, as far as their clearance allows
+    # (the closing pads centre the block).
+    held = _X_TB(first, f)  # where the block would be, held as at its release
+    np.testing.assert_allclose(held[:3, :3], X[:3, :3], atol=1e-9)
+    y_G = first.pickup_X_TG[:3, 1]
+    d = X[:3, 3] - held[:3, 3]
+    np.testing.assert_allclose(d - (d @ y_G) * y_G, 0.0, atol=1e-9)
+    room = 0.5 * (first.opening - first.width) - REGRASP_PAD_MARGIN
+    assert 0 < abs(d @ y_G) <= room + 1e-12
+    off = y_G @ (first.pickup_X_TG[:3, 3] - place[top].release_X_TG[:3, 3])
+    assert abs(off) <= max(0.0, abs(y_G @ (X[:3, 3] - place[top].release_X_TB[:3, 3])) - room) + 0.002
     np.testing.assert_allclose(first.release_X_TB, place[top].release_X_TB, atol=1e-12)  # put where planned
     assert abs(first.pickup_X_TG[2, 2] - 1.0) < 1e-12  # a vertical pickup
     assert {m.piece for m in rec.moves[1:]} == set(plan.sequence[k:])

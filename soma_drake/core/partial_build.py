@@ -34,6 +34,9 @@ from soma_drake.errors import PlanningError
 #: pose counts as placed (the issue's success criterion).
 POSITION_TOLERANCE = 0.002
 ANGLE_TOLERANCE = math.radians(2.0)
+#: m, least gap kept between a pad and the block it goes down beside when a misplaced block
+#: is picked again (`replace_move` centres the pads on its planned place as far as this allows).
+REGRASP_PAD_MARGIN = 0.0015
 
 
 @dataclass(frozen=True)
@@ -172,6 +175,14 @@ def replace_move(move: Move, X_TB_now: np.ndarray, *, max_tilt: float = math.rad
     X_pick = np.eye(4)
     X_pick[:3, :3] = R @ X_rel[:3, :3]
     X_pick[:3, 3] = X_now[:3, 3] + R @ (X_rel[:3, 3] - X_plan[:3, 3])
+    # Along the grasp axis y_G the closing pads centre the block between them: the pads
+    # go down where the plan had them (their clearance to the neighbours as verified for the
+    # placement) as far as the approach clearance allows, and the closing moves the block
+    # back; across it they follow the block.
+    y_G = X_pick[:3, 1]
+    off = float(y_G @ (X_pick[:3, 3] - X_rel[:3, 3]))
+    room = max(0.0, 0.5 * (float(move.opening) - float(move.width)) - REGRASP_PAD_MARGIN)
+    X_pick[:3, 3] -= math.copysign(min(abs(off), room), off) * y_G
     yaw_b = _yaw(X_now[:3, :3])
     pose = BlockPose(move.piece, int(move.release_label), float(X_now[0, 3]), float(X_now[1, 3]), yaw_b)
     return Move(move.piece, "place", X_pick, float(move.release_tilt), X_rel, float(move.release_tilt),

@@ -487,13 +487,18 @@ class MotionChecker:
         held = self._prepare_held(motion, poses)
         for h in held:  # the gripper must take each block where it lies
             X_now, X_take = poses[h.a.block], h.rests[0]
-            off = float(np.linalg.norm(X_now[:3, 3] - X_take[:3, 3]))
+            # Along the grasp axis y_G the closing pads move the block between them (up to
+            # grasp_centring); across it the block must lie where it is taken.
+            R_WG = X_take[:3, :3] @ h.X_GB0[:3, :3].T
+            d_G = R_WG.T @ (X_now[:3, 3] - X_take[:3, 3])
+            across, along = math.hypot(d_G[0], d_G[2]), abs(float(d_G[1]))
             ang = _angle(X_now[:3, :3].T @ X_take[:3, :3])
-            if off > c.grasp_tolerance or ang > 2 * c.rest_angle:
+            if across > c.grasp_tolerance or along > c.grasp_centring or ang > 2 * c.rest_angle:
                 failures.append(Failure(
                     "grasp", motion.label, motion.move_index, h.a.t0, t_global + h.a.t0,
                     f"{motion.label} at t = {h.a.t0:.3f} s: the gripper takes {h.a.block} "
-                    f"{off * 1e3:.1f} mm and {math.degrees(ang):.1f} deg from where it lies",
+                    f"{float(np.linalg.norm(d_G)) * 1e3:.1f} mm ({across * 1e3:.1f} across the grasp axis, "
+                    f"{along * 1e3:.1f} along it) and {math.degrees(ang):.1f} deg from where it lies",
                     body_A=h.a.block))
         events = [0.0, motion.duration] + [p.t0 for p in motion.phases] + [p.t1 for p in motion.phases]
         for h in held:

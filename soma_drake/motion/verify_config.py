@@ -33,4 +33,5 @@ class VerifyConfig:
     rest_offset: float = 0.002  # m, horizontal slack of the vertical "resting" band
     rest_angle: float = 0.02  # rad, rotation slack of the resting band
     grasp_tolerance: float = 0.002  # m, how far a block may lie from where the gripper takes it
+    grasp_centring: float = 0.004  # m, ... along the grasp axis y_G: the closing pads centre it
     continuity_tolerance: float = 0.001  # rad or m, largest jump between consecutive motions

@@ -101,8 +101,16 @@ def _cube_boxes(pieces: Mapping[str, Piece], believed: Mapping[str, np.ndarray],
     return out
 
 
+def window_rays(view: View, window: tuple[int, int, int, int], stride: int = 1) -> np.ndarray:
+    """The rays (in T, scaled to z_C = 1) through every `stride`-th pixel of `window`."""
+    u0, u1, v0, v1 = window
+    vv, uu = np.mgrid[v0:v1:stride, u0:u1:stride]
+    return ray_directions(view.intrinsics, view.X_TC[:3, :3], uu.ravel(), vv.ravel()).reshape(uu.shape + (3,))
+
+
 def expected_depth(view: View, pieces: Mapping[str, Piece], believed: Mapping[str, np.ndarray], unit: float,
-                   window: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                   window: tuple[int, int, int, int], *, stride: int = 1,
+                   rays: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Ray-cast z-depth of the table plane (z_T = 0) and the believed blocks' cubes through
     the pixels of `window` (u0, u1, v0, v1); the index into `list(believed)` of the block
     hit there (-1: table); the normal (in T) of the face hit; the rays' directions in T
@@ -110,13 +118,13 @@ def expected_depth(view: View, pieces: Mapping[str, Piece], believed: Mapping[st
     bound."""
     intr, X_TC = view.intrinsics, view.X_TC
     u0, u1, v0, v1 = window
-    vv, uu = np.mgrid[v0:v1, u0:u1]
+    d = window_rays(view, window, stride) if rays is None else rays
     o = X_TC[:3, 3]
-    d = ray_directions(intr, X_TC[:3, :3], uu.ravel(), vv.ravel()).reshape(uu.shape + (3,))
+    nv, nu = d.shape[:2]
     with np.errstate(divide="ignore", invalid="ignore"):
         best = np.where(d[..., 2] < 0, -o[2] / d[..., 2], np.inf)
-    hit = np.full(uu.shape, -1, dtype=np.int32)
-    normal = np.zeros(uu.shape + (3,))
+    hit = np.full((nv, nu), -1, dtype=np.int32)
+    normal = np.zeros((nv, nu, 3))
     normal[..., 2] = 1.0
     names = list(believed)
     X_CT = invert(X_TC)
@@ -125,12 +133,12 @@ def expected_depth(view: View, pieces: Mapping[str, Piece], believed: Mapping[st
         corners = (lo + cube * (hi - lo)) @ X[:3, :3].T + X[:3, 3]
         p_C = corners @ X_CT[:3, :3].T + X_CT[:3, 3]
         if np.any(p_C[:, 2] <= 1e-3):
-            a0, a1, b0, b1 = 0, u1 - u0, 0, v1 - v0  # straddles the camera plane: cast through all
+            a0, a1, b0, b1 = 0, nu, 0, nv  # straddles the camera plane: cast through all
         else:
-            u = intr.fx * p_C[:, 0] / p_C[:, 2] + intr.cx - u0
-            v = intr.fy * p_C[:, 1] / p_C[:, 2] + intr.cy - v0
-            a0, a1 = max(0, int(np.floor(u.min()))), min(u1 - u0, int(np.ceil(u.max())) + 1)
-            b0, b1 = max(0, int(np.floor(v.min()))), min(v1 - v0, int(np.ceil(v.max())) + 1)
+            u = (intr.fx * p_C[:, 0] / p_C[:, 2] + intr.cx - u0) / stride
+            v = (intr.fy * p_C[:, 1] / p_C[:, 2] + intr.cy - v0) / stride
+            a0, a1 = max(0, int(np.floor(u.min()))), min(nu, int(np.ceil(u.max())) + 1)
+            b0, b1 = max(0, int(np.floor(v.min()))), min(nv, int(np.ceil(v.max())) + 1)
             if a1 <= a0 or b1 <= b0:
                 continue
         X_BT = invert(X)
@@ -150,6 +158,37 @@ def expected_depth(view: View, pieces: Mapping[str, Piece], believed: Mapping[st
         hit[b0:b1, a0:a1][inside] = names.index(name)
         normal[b0:b1, a0:a1][inside] = X[:3, :3][:, axis[inside]].T
     return best, hit, normal, d
+
+
+def scene_window(view: View, pieces: Mapping[str, Piece], blocks: Mapping[str, np.ndarray], unit: float,
+                 margin: float) -> tuple[int, int, int, int] | None:
+    """The pixel window (u0, u1, v0, v1) that the blocks' cubes, grown by `margin` sideways
+    and down to the table, project into; None when they are behind the camera or out of
+    the image."""
+    intr = view.intrinsics
+    H, W = intr.height, intr.width
+    corners = []
+    for name, X, lo, hi in _cube_boxes(pieces, blocks, unit):
+        for cx in (lo[0] - margin, hi[0] + margin):
+            for cy in (lo[1] - margin, hi[1] + margin):
+                for cz in (0.0, hi[2]):
+                    corners.append(X[:3, :3] @ np.array([cx, cy, cz]) + X[:3, 3])
+    if not corners:
+        return None
+    corners = np.array(corners)
+    corners[:, 2] = np.clip(corners[:, 2], 0.0, None)
+    X_CT = invert(view.X_TC)
+    p_C = corners @ X_CT[:3, :3].T + X_CT[:3, 3]
+    front = p_C[:, 2] > 1e-3
+    if not np.any(front):
+        return None
+    u = intr.fx * p_C[front, 0] / p_C[front, 2] + intr.cx
+    v = intr.fy * p_C[front, 1] / p_C[front, 2] + intr.cy
+    u0, u1 = int(max(0, np.floor(u.min()))), int(min(W, np.ceil(u.max()) + 1))
+    v0, v1 = int(max(0, np.floor(v.min()))), int(min(H, np.ceil(v.max()) + 1))
+    if u1 - u0 < 3 or v1 - v0 < 3:
+        return None
+    return u0, u1, v0, v1
 
 
 def check_build(view: View, pieces: Mapping[str, Piece], believed: Mapping[str, np.ndarray], unit: float,
@@ -172,27 +211,10 @@ def check_build(view: View, pieces: Mapping[str, Piece], believed: Mapping[str, 
     names = list(scene)
     intr = view.intrinsics
     H, W = view.depth.shape
-    # The region of interest: the believed cubes' corners, grown, projected into the image.
-    corners = []
-    for name, X, lo, hi in _cube_boxes(pieces, believed, unit):
-        m = cfg.roi_margin
-        for cx in (lo[0] - m, hi[0] + m):
-            for cy in (lo[1] - m, hi[1] + m):
-                for cz in (0.0, hi[2]):
-                    corners.append(X[:3, :3] @ np.array([cx, cy, cz]) + X[:3, 3])
-    corners = np.array(corners)
-    corners[:, 2] = np.clip(corners[:, 2], 0.0, None)
-    X_CT = invert(view.X_TC)
-    p_C = corners @ X_CT[:3, :3].T + X_CT[:3, 3]
-    front = p_C[:, 2] > 1e-3
-    if not np.any(front):
+    window = scene_window(view, pieces, believed, unit, cfg.roi_margin)
+    if window is None:
         return BuildCheck(tuple(BlockVerdict(n, "unseen", 0, 0) for n in judged))
-    u = intr.fx * p_C[front, 0] / p_C[front, 2] + intr.cx
-    v = intr.fy * p_C[front, 1] / p_C[front, 2] + intr.cy
-    u0, u1 = int(max(0, np.floor(u.min()))), int(min(W, np.ceil(u.max()) + 1))
-    v0, v1 = int(max(0, np.floor(v.min()))), int(min(H, np.ceil(v.max()) + 1))
-    if u1 - u0 < 3 or v1 - v0 < 3:
-        return BuildCheck(tuple(BlockVerdict(n, "unseen", 0, 0) for n in judged))
+    u0, u1, v0, v1 = window
     E, hit, normal, rays = expected_depth(view, pieces, scene, unit, (u0, u1, v0, v1))
     D = view.depth[v0:v1, u0:u1].astype(np.float64)
     finite = np.isfinite(E)
@@ -267,4 +289,4 @@ def check_build(view: View, pieces: Mapping[str, Piece], believed: Mapping[str, 
     return BuildCheck(tuple(verdicts), tuple(regions), int(np.count_nonzero(usable)))
 
 
-__all__ = ["BlockVerdict", "BuildCheck", "BuildCheckConfig", "VERDICTS", "check_build", "expected_depth"]
+__all__ = ["BlockVerdict", "BuildCheck", "BuildCheckConfig", "VERDICTS", "check_build", "expected_depth", "scene_window", "window_rays"]

@@ -364,6 +364,26 @@ def plan_up_axes(planned: dict) -> dict[str, int]:
     return {name: vertical_axis(X) for name, X in planned.items()}
 
 
+def scenario_up_axes(scenario: Scenario, strategy: str = "first") -> dict[str, int] | None:
+    """`plan_up_axes` of the plan of the scenario's true layout: the closed loop's simulated
+    blocks get their manufacturing clearance on the faces that stand vertical in the build,
+    as the open loop's do (the planner, which plans from what it perceives, sees none of
+    this: it is the simulated blocks' geometry). None when the layout has no plan, or for
+    a hardware scenario (real blocks)."""
+    from soma_drake.core.planner import plan_assembly
+    from soma_drake.errors import PlanningError
+    from soma_drake.report import planned_poses_from_moves
+    from soma_drake.station.hardware import is_hardware_scenario
+
+    if is_hardware_scenario(scenario):
+        return None
+    try:
+        plan = plan_assembly(scenario.shape(), scenario.layout(), scenario.gripper_config(), strategy=strategy)
+    except PlanningError:
+        return None
+    return plan_up_axes(planned_poses_from_moves(plan.moves))
+
+
 def make_station(scenario: Scenario, meshcat: Meshcat | None = None, *,
                  block_up_axes: dict | None = None) -> Diagram:
     """Builds the simulated station Diagram for `scenario` (see the module docstring), or
@@ -430,4 +450,4 @@ def make_simulator(diagram: Diagram, scenario: Scenario, context: Context | None
 
 
 __all__ = ["make_station", "make_simulator", "make_arm_controller_plant", "arm_model_url", "station_plant", "build_area_pose",
-           "add_station_models", "plan_up_axes", "GripperSetpoint", "MODELS_DIR"]
+           "add_station_models", "plan_up_axes", "scenario_up_axes", "GripperSetpoint", "MODELS_DIR"]

@@ -41,11 +41,14 @@ States (paper §4-§7 as a loop, issue 10):
                   plant; depth takes a wrist view from where the move ended (and, when
                   the block is hidden there, from above it) and compares it with the
                   expected build (`perception.build_check`): a block seen out of place
-                  goes to RECOVER, one the view cannot see is recorded as unconfirmed
-  RECOVER         depth: first a fresh survey of the table (a block knocked or dropped
-                  out of the build is found where it lies; one out of place inside the
-                  build cannot be told from its neighbours by depth: FAILED, saying so);
-                  then re-plans the rest from the partial build (`core.partial_build`): correct
+                  is located in the same view (`perception.build_locate`; a fit the
+                  check then finds in place): within the tolerance it is believed there
+                  and the loop goes on, off by more it goes to RECOVER where it lies; one
+                  the fit cannot explain goes to RECOVER unlocated; one the view cannot
+                  see is recorded as unconfirmed
+  RECOVER         depth, a block unlocated: first a fresh survey of the table (a block
+                  knocked or dropped out of the build is found where it lies; one found
+                  neither there nor in the build: FAILED, saying so); then re-plans the rest from the partial build (`core.partial_build`): correct
                   pieces kept, the first misplaced one re-placed where it lies after the
                   blocks placed later are taken out onto free spots, the loose ones planned
                   from where they lie now; a block that stays wrong after
@@ -149,9 +152,12 @@ class _State(_Immutable):
     looked: int = -1  # the move (index) whose block was looked at again (relook)
     look_phase: str = ""
     check_phase: str = ""  # depth VERIFY: "", "wait", "still", "wait_again"
+    final_phase: str = ""  # depth: the final look at the whole build: "", "still", "wait", "done"
     checks: tuple = ()  # build checks from the wrist view (dicts)
     resurvey: bool = False  # depth RECOVER: a fresh survey is under way, RECOVER follows it
-    wrong: tuple = ()  # pieces the last build check saw out of place
+    wrong: tuple = ()  # pieces the last build check saw out of place and could not locate
+    located: tuple = ()  # (piece, X_TB): blocks in the build where a wrist view found them (depth),
+                         # until a move takes them
     layout: Layout | None = None
     homed: bool = False
     timeline: tuple = ()  # (t, state, note)
@@ -294,6 +300,9 @@ class PlannerSystem(LeafSystem):
             place = planned_placements(s.plan)
             for p in s.placed:  # placed blocks where the plan put them, as the wrist view confirmed
                 scene[p] = np.asarray(place[p].release_X_TB, float)
+        # Where a wrist view found a block in the build (placed, or waiting to be taken out
+        # and put down again) and nothing has moved it since.
+        scene.update(dict(s.located))
         return scene
 
     # ---- the update: one step of the state machine ---------------------------------------
@@ -425,7 +434,7 @@ class PlannerSystem(LeafSystem):
                 name, X_TC = s.survey[0]
                 w = time.perf_counter()
                 try:
-                    return self._to_view(dc.replace(s, survey_phase="still"), name, X_TC, t)
+                    return self._to_view(dc.replace(s, survey_phase="still"), f"target view {name}", X_TC, t)
                 except PlanningError as e:
                     if name == "target_find":
                         x, y = self._target_centre
@@ -499,18 +508,18 @@ class PlannerSystem(LeafSystem):
         return dc.replace(s, survey=(plan,), survey_phase="move", target_tried=tuple(tried),
                           target_extra=s.target_extra + 1)
 
-    def _to_view(self, s: _State, name: str, X_TC, t: float) -> _State:
+    def _to_view(self, s: _State, label: str, X_TC, t: float, scene=None) -> _State:
         """Hands over a verified joint move putting the wrist camera at X_TC (the first IK
-        solution reached without collision, `_route`). PlanningError when none is."""
+        solution reached without collision over `scene`, `_route`). PlanningError when none is."""
         X = RigidTransform(np.asarray(X_TC, float))
-        return self._route(s, list(survey_joint_candidates(self.mm, X, self._X_GC, s.end.q))[:4],
-                           f"target view {name}", t)
+        return self._route(s, list(survey_joint_candidates(self.mm, X, self._X_GC, s.end.q))[:4], label, t, scene)
 
-    def _route(self, s: _State, goals, label: str, t: float) -> _State:
+    def _route(self, s: _State, goals, label: str, t: float, scene=None) -> _State:
         """Hands over verified joint moves to the first of `goals` (joint vectors) reached
-        without collision: straight, or by way of the initial joints or of the overview
-        pose (a straight joint move between far-apart wrist poses can fold the gripper into
-        the forearm). PlanningError (the first failure) when none is."""
+        without collision over `scene` (piece -> X_TB; default: the blocks where the scenario
+        put them): straight, or by way of the initial joints or of the overview pose (a
+        straight joint move between far-apart wrist poses can fold the gripper into the
+        forearm). PlanningError (the first failure) when none is."""
         from soma_drake.perception.views import overview_pose
 
         w = time.perf_counter()
@@ -530,7 +539,7 @@ class PlannerSystem(LeafSystem):
                     end = self.mm.end_of(motions[-1])
                 try:
                     return self._hand_over(dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w),
-                                           motions, {}, t)
+                                           motions, scene or {}, t)
                 except PlanningError as e:
                     first = first or e
         if first is None:
@@ -602,11 +611,8 @@ class PlannerSystem(LeafSystem):
             s = dc.replace(s, survey=(("overview", overview_pose()),), survey_phase="move")
         if s.survey_phase == "move":
             name, X_TC = s.survey[0]
-            w = time.perf_counter()
-            q = survey_joints(self.mm, RigidTransform(np.asarray(X_TC, float)), self._X_GC, s.end.q)
-            motion = self.mm.joint_move(q, s.end, kind="survey", label=f"survey {name}")
-            s = dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w, survey_phase="still")
-            return self._hand_over(s, [motion], {}, t)
+            scene = self._scene(context, s) if s.layout is not None else {}  # a fresh survey: the blocks as believed
+            return self._to_view(dc.replace(s, survey_phase="still"), f"survey {name}", X_TC, t, scene)
         if s.survey_phase == "still":
             if not self._controller_idle(context, s):
                 return s
@@ -679,6 +685,8 @@ class PlannerSystem(LeafSystem):
             bad = self._misplaced(s, self._scene(context, s))
             if bad is not None:
                 return self._go(s, "RECOVER", t, f"final look: {bad.describe()}", error=bad.describe())
+            if self.perception == "depth" and s.final_phase != "done" and s.placed:
+                return self._go(s, "VERIFY", t, "final look at the whole build", final_phase="", current=None)
             s = self._home(context, s, t)
             return self._go(s, "DONE", t, f"{len(s.placed)} blocks placed")
         move = s.queue[0]
@@ -767,6 +775,8 @@ class PlannerSystem(LeafSystem):
         if t < s.wait_until:
             return s
         move = s.current
+        if self.perception == "depth" and move is None:
+            return self._final_look(context, s, t)
         if self.perception == "depth":
             return self._verify_by_view(context, s, t, move)
         w = time.perf_counter()
@@ -788,13 +798,16 @@ class PlannerSystem(LeafSystem):
         layout = s.layout
         if confirmed and move.release_pose is not None and layout is not None:
             layout = layout.with_block(move.release_pose)
-        return dc.replace(s, placed=placed, layout=layout)
+        located = tuple((p, X) for p, X in s.located if p != move.piece)  # moved: where the move put it
+        return dc.replace(s, placed=placed, layout=layout, located=located)
 
     def _believed(self, s: _State, move: Move) -> dict[str, np.ndarray]:
         """piece -> X_TB of the blocks that should stand in the build (and the one the
         move just put down), as the plan placed them."""
         place = planned_placements(s.plan)
-        out = {p: np.asarray(place[p].release_X_TB, float) for p in s.placed if p != move.piece}
+        located = dict(s.located)
+        out = {p: located[p] if p in located else np.asarray(place[p].release_X_TB, float)
+               for p in s.placed if p != move.piece}
         out[move.piece] = np.asarray(move.release_X_TB, float)
         return out
 
@@ -827,25 +840,110 @@ class PlannerSystem(LeafSystem):
             from soma_drake.perception.views import look_at_pose
             p = np.asarray(move.release_X_TB, float)[:3, 3]
             X_TC = look_at_pose([p[0], p[1], 0.0], self._closeup_height)
-            w = time.perf_counter()
-            q = survey_joints(self.mm, RigidTransform(np.asarray(X_TC, float)), self._X_GC, s.end.q)
-            motion = self.mm.joint_move(q, s.end, kind="survey", label=f"check {move.piece}")
-            s = dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w, check_phase="still")
-            return self._hand_over(s, [motion], self._scene(context, s), t)
+            return self._to_view(dc.replace(s, check_phase="still"), f"check {move.piece}", X_TC, t,
+                                 self._scene(context, s))
         record = {"t": round(t, 4), "piece": move.piece, "verdict": verdict,
                   "blocks": [dc.asdict(b) for b in chk.blocks] if chk is not None else [],
                   "regions": list(chk.regions) if chk is not None else [], "time_ms": 1e3 * dt}
-        wrong = tuple(b.piece for b in chk.blocks if b.verdict == "wrong") if chk is not None else ()
+        wrong = any(b.verdict == "wrong" for b in chk.blocks) if chk is not None else False
         s = dc.replace(s, check_phase="", checks=s.checks + (record,), current=None)
         s = self._placed(s, move, confirmed=not wrong)
+        judged = self._judge(s, t, chk, views[-1] if views else None, believed, loose, record,
+                             f"after move {len(s.made)}")
+        if judged is not None:
+            return judged
+        seen = next(b for b in chk.blocks if b.piece == move.piece).visible_px if chk is not None else 0
+        note = (f"{move.piece} as planned in the wrist view ({seen} px)" if verdict == "ok" else
+                f"{move.piece} not seen by the wrist view: unconfirmed")
+        return self._go(s, "EXECUTE", t, note)
+
+    def _judge(self, s: _State, t: float, chk, view, believed: dict, loose: dict, record: dict,
+               when: str) -> _State | None:
+        """What a build check's `wrong` blocks mean: each is located in the view; found
+        within the tolerance, the loop goes on believing it there (EXECUTE); found off by
+        more, RECOVER takes it where it lies; not explained by a fit, RECOVER starts with a
+        fresh survey. None when the check saw nothing wrong."""
+        wrong = tuple(b.piece for b in sorted(chk.blocks, key=lambda b: -b.against_px)
+                      if b.verdict == "wrong") if chk is not None else ()
         if not wrong:
-            seen = next(b for b in chk.blocks if b.piece == move.piece).visible_px if chk is not None else 0
-            note = (f"{move.piece} as planned in the wrist view ({seen} px)" if verdict == "ok" else
-                    f"{move.piece} not seen by the wrist view: unconfirmed")
-            return self._go(s, "EXECUTE", t, note)
-        first = wrong[0]
-        err = f"{first} out of place in the wrist view ({chk.describe()})"
-        return self._go(s, "RECOVER", t, f"after move {len(s.made)}: {err}", error=err, wrong=wrong)
+            return None
+        w = time.perf_counter()
+        found, fits = self._locate(view, believed, loose, wrong)
+        record["located"] = fits
+        s = dc.replace(s, perception_s=s.perception_s + time.perf_counter() - w,
+                       located=tuple((p, X) for p, X in s.located if p not in found) + tuple(found.items()))
+        wrong = tuple(p for p in wrong if p not in found)
+        if wrong:
+            err = f"{wrong[0]} out of place in the wrist view ({chk.describe()})"
+            return self._go(s, "RECOVER", t, f"{when}: {err}", error=err, wrong=wrong)
+        place = planned_placements(s.plan)
+        for p, X in found.items():
+            off = check_placement(self.pieces[p], place[p].release_X_TB, X, self._centres[p], unit=self.unit,
+                                  position_tolerance=self._tol[0], angle_tolerance=self._tol[1])
+            if not off.ok:
+                err = f"{off.describe()} (located in the wrist view)"
+                return self._go(s, "RECOVER", t, f"{when}: {err}", error=err)
+        return self._go(s, "EXECUTE", t, f"{', '.join(found)} located in the wrist view within the tolerance")
+
+    def _final_look(self, context, s: _State, t: float) -> _State:
+        """Depth, before DONE: a wrist view from above the whole build, checked like a
+        placement (a block moved after its own check, or one its check could not see, is
+        found here)."""
+        if s.final_phase == "":
+            from soma_drake.perception.views import look_at_pose
+
+            shape = self.target_shape(s)
+            X_TS = self.scenario.layout().X_TS(shape.extent)
+            c = X_TS[:3, :3] @ (np.array([shape.extent[0], shape.extent[1], 0.0]) * self.unit / 2) + X_TS[:3, 3]
+            X_TC = look_at_pose([c[0], c[1], 0.0], self._closeup_height)
+            return self._to_view(dc.replace(s, final_phase="still"), "final look", X_TC, t, self._scene(context, s))
+        if s.final_phase == "still":
+            if not self._controller_idle(context, s):
+                return s
+            request = CaptureRequest(s.capture.serial + 1, True, (), "final look")
+            return dc.replace(s, capture=request, final_phase="wait", wait_until=t)
+        if self.GetInputPort("capture_done").Eval(context) != s.capture.serial:
+            if t - s.wait_until > self._detection_timeout:
+                raise PlanningError(f"final look: no wrist view {self._detection_timeout:.1f} s after the capture")
+            return s
+        from soma_drake.perception.build_check import check_build
+
+        w = time.perf_counter()
+        views = self.GetInputPort("views").Eval(context)
+        scene = self._scene(context, s)
+        believed = {p: scene[p] for p in s.placed}
+        loose = {p: X for p, X in scene.items() if p not in believed}
+        chk = check_build(views[-1], self.pieces, believed, self.unit, context=loose) if views else None
+        dt = time.perf_counter() - w
+        record = {"t": round(t, 4), "piece": "", "verdict": "ok" if chk is not None and chk.ok else "wrong",
+                  "blocks": [dc.asdict(b) for b in chk.blocks] if chk is not None else [],
+                  "regions": list(chk.regions) if chk is not None else [], "time_ms": 1e3 * dt}
+        s = dc.replace(s, perception_s=s.perception_s + dt, checks=s.checks + (record,), final_phase="done")
+        judged = self._judge(s, t, chk, views[-1] if views else None, believed, loose, record, "final look")
+        if judged is not None:
+            return judged
+        seen = {b.verdict for b in chk.blocks} if chk is not None else {"unseen"}
+        return self._go(s, "EXECUTE", t, "final look: the build as planned" +
+                        (" (some blocks unseen)" if "unseen" in seen else ""))
+
+    def _locate(self, view, believed: dict, loose: dict, wrong: tuple) -> tuple[dict, list]:
+        """Fits each block a build check saw out of place in `view` (most evidence first,
+        each fit kept for the next); a fit counts when the check, run again with it, finds
+        the block in place there. Returns (piece -> X_TB located, the fits for the record)."""
+        from soma_drake.perception.build_check import check_build
+        from soma_drake.perception.build_locate import locate_block
+
+        found, fits, believed = {}, [], dict(believed)
+        for p in wrong:
+            fit = locate_block(view, self.pieces, {**loose, **believed}, p, self.unit)
+            again = check_build(view, self.pieces, {**believed, p: fit.X_TB}, self.unit, context=loose)
+            ok = fit.improved and again.verdict(p) == "ok"
+            fits.append({"piece": p, "offset": list(fit.offset), "observable": list(fit.observable),
+                         "cost_believed": fit.cost_believed, "cost": fit.cost, "explains_view": ok})
+            if ok:
+                found[p] = fit.X_TB
+                believed[p] = fit.X_TB
+        return found, fits
 
     # ---- RECOVER ------------------------------------------------------------------------
     def _recover(self, context, s: _State, t: float) -> _State:
@@ -878,11 +976,15 @@ class PlannerSystem(LeafSystem):
                                   angle_tolerance=self._tol[1])
         dt = time.perf_counter() - w0
         placed = tuple(p for p in s.placed if p in rec.kept)
+        located = s.located
+        if self.perception == "depth":  # blocks still in the build, to be taken out: where they are believed
+            located = tuple((p, X) for p, X in s.located if p in placed) + tuple(
+                (p, scene[p]) for p in s.placed if p not in rec.kept)
         info = {"t": round(t, 4), "detected": s.error, "action": rec.describe(), "replaced": list(rec.replaced),
                 "taken_out": list(rec.taken_out), "moves": len(rec.moves), "planning_ms": 1e3 * dt}
         s = dc.replace(s, queue=rec.moves, placed=placed, n_planned=len(s.made) + len(rec.moves),
                        recoveries=s.recoveries + (info,), attempts=tuple(counts.items()), error="",
-                       planning_s=s.planning_s + dt, resurvey=False, wrong=())
+                       planning_s=s.planning_s + dt, resurvey=False, wrong=(), located=located, final_phase="")
         return self._go(s, "EXECUTE", t, rec.describe())
 
 

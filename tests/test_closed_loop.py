@@ -6,7 +6,6 @@ Everything runs for real: the PlannerSystem plans, times and collision-checks ea
 the simulation, the MotionController plays it into the physics station, and the judgement at
 the end is read from the plant, independently of the planner's own checks."""
 
-import dataclasses as dc
 import json
 
 import numpy as np
@@ -95,6 +94,29 @@ def _push(plant, root, piece, dp):
     plant.SetFreeBodyPose(pc, body, RigidTransform(X.rotation(), X.translation() + np.asarray(dp)))
 
 
+def _run(loop, triggers=(), max_time=90.0):
+    """Steps the loop 20 ms at a time until the planner has finished and the arm played
+    everything, then 0.5 s more for the blocks to settle. `triggers`: (when(status,
+    planner_state, t) -> bool, act(plant, root_context)) pairs, each acted once, at the first
+    step when() holds (a fault set in the plant's context; when also gets the time). Returns (the planner's state,
+    the time each trigger acted or None, the root context)."""
+    sim, root = loop.simulator, loop.simulator.get_mutable_context()
+    sim.Initialize()
+    plant = station_plant(loop.station)
+    fired = [None] * len(triggers)
+    while root.get_time() < max_time:
+        sim.AdvanceTo(root.get_time() + 0.02)
+        st, ps = loop.status(root), loop.planner_state(root)
+        for i, (when, act) in enumerate(triggers):
+            if fired[i] is None and when(st, ps, root.get_time()):
+                act(plant, root)
+                fired[i] = root.get_time()
+        if st.finished and loop.controller.status(root).done:
+            break
+    sim.AdvanceTo(root.get_time() + 0.5)
+    return loop.planner_state(root), fired, root
+
+
 @pytest.mark.slow
 def test_blocks_moved_before_their_pickup_and_after_their_placement_are_found_and_put_back(vl):
     """Two faults, set in the plant's context while the arm works:
@@ -106,23 +128,11 @@ def test_blocks_moved_before_their_pickup_and_after_their_placement_are_found_an
        the V put back."""
     scenario, _ = vl
     loop = make_closed_loop(scenario, "ground_truth")
-    sim, root = loop.simulator, loop.simulator.get_mutable_context()
-    sim.Initialize()
-    plant = station_plant(loop.station)
-    nudged_at = moved_at = None
-    while root.get_time() < 60.0:
-        sim.AdvanceTo(root.get_time() + 0.02)
-        st, ps = loop.status(root), loop.planner_state(root)
-        if nudged_at is None and len(ps.made) == 1 and root.get_time() > 1.0:
-            _push(plant, root, "V", [-0.012, 0.0, 0.0])
-            nudged_at = root.get_time()
-        if moved_at is None and st.blocks_placed == 1 and len(ps.recoveries) == 1 and len(ps.made) == 2:
-            _push(plant, root, "L", [0.006, -0.003, 0.0])
-            moved_at = root.get_time()
-        if st.finished and loop.controller.status(root).done:
-            break
-    sim.AdvanceTo(root.get_time() + 0.5)
-    state = loop.planner_state(root)
+    state, (nudged_at, moved_at), root = _run(loop, [
+        (lambda st, ps, t: len(ps.made) == 1 and t > 1.0,
+         lambda plant, root: _push(plant, root, "V", [-0.012, 0.0, 0.0])),
+        (lambda st, ps, t: st.blocks_placed == 1 and len(ps.recoveries) == 1 and len(ps.made) == 2,
+         lambda plant, root: _push(plant, root, "L", [0.006, -0.003, 0.0]))], max_time=60.0)
     assert nudged_at is not None and moved_at is not None and state.mode == "DONE", state.timeline
     assert len(state.recoveries) == 2, state.recoveries
     first, second = state.recoveries
@@ -172,19 +182,9 @@ def test_with_relook_a_block_pushed_after_the_survey_is_seen_again_before_its_pi
     and its move is re-planned from the pose seen."""
     scenario, _ = vl
     loop = make_closed_loop(scenario, "depth", planner_options={"relook": True})
-    sim, root = loop.simulator, loop.simulator.get_mutable_context()
-    sim.Initialize()
-    plant = station_plant(loop.station)
-    pushed_at = None
-    while root.get_time() < 60.0:
-        sim.AdvanceTo(root.get_time() + 0.02)
-        st, ps = loop.status(root), loop.planner_state(root)
-        if pushed_at is None and len(ps.made) == 1 and ps.current is not None:
-            _push(plant, root, "V", [-0.012, 0.0, 0.0])
-            pushed_at = root.get_time()
-        if st.finished and loop.controller.status(root).done:
-            break
-    state = loop.planner_state(root)
+    state, (pushed_at,), root = _run(loop, [(lambda st, ps, t: len(ps.made) == 1 and ps.current is not None,
+                                             lambda plant, root: _push(plant, root, "V", [-0.012, 0.0, 0.0]))],
+                                     max_time=60.0)
     assert pushed_at is not None and state.mode == "DONE", state.timeline
     assert len(state.recoveries) == 1 and state.recoveries[0]["t"] > pushed_at
     assert state.recoveries[0]["detected"].startswith("V 1")  # 12 mm as the camera sees it
@@ -204,20 +204,8 @@ def test_depth_confirms_each_placement_from_the_wrist_view_and_finds_a_block_tak
     from there; the V's placement is then confirmed by its own view."""
     scenario, _ = vl
     loop = make_closed_loop(scenario, "depth")
-    sim, root = loop.simulator, loop.simulator.get_mutable_context()
-    sim.Initialize()
-    plant = station_plant(loop.station)
-    taken_at = None
-    while root.get_time() < 90.0:
-        sim.AdvanceTo(root.get_time() + 0.02)
-        st, ps = loop.status(root), loop.planner_state(root)
-        if taken_at is None and ps.mode == "VERIFY" and ps.check_phase == "wait":
-            _push(plant, root, "L", [0.0, 0.10, 0.0])
-            taken_at = root.get_time()
-        if st.finished and loop.controller.status(root).done:
-            break
-    sim.AdvanceTo(root.get_time() + 0.5)
-    state = loop.planner_state(root)
+    state, (taken_at,), root = _run(loop, [(lambda st, ps, t: ps.mode == "VERIFY" and ps.check_phase == "wait",
+                                            lambda plant, root: _push(plant, root, "L", [0.0, 0.10, 0.0]))])
     assert taken_at is not None and state.mode == "DONE", state.timeline
     first = state.checks[0]
     assert first["piece"] == "L" and first["verdict"] == "wrong" and first["t"] >= taken_at
@@ -243,20 +231,9 @@ def test_depth_locates_a_block_off_its_place_in_the_build_and_places_it_again(vl
     and put down again where the plan wants it; its own view then confirms it."""
     scenario, _ = vl
     loop = make_closed_loop(scenario, "depth")
-    sim, root = loop.simulator, loop.simulator.get_mutable_context()
-    sim.Initialize()
-    plant = station_plant(loop.station)
-    pushed_at = None
-    while root.get_time() < 90.0:
-        sim.AdvanceTo(root.get_time() + 0.02)
-        st, ps = loop.status(root), loop.planner_state(root)
-        if pushed_at is None and ps.mode == "VERIFY" and ps.check_phase == "wait" and ps.current.piece == "V":
-            _push(plant, root, "V", [0.0, 0.0035, 0.0])
-            pushed_at = root.get_time()
-        if st.finished and loop.controller.status(root).done:
-            break
-    sim.AdvanceTo(root.get_time() + 0.5)
-    state = loop.planner_state(root)
+    state, (pushed_at,), root = _run(loop, [
+        (lambda st, ps, t: ps.mode == "VERIFY" and ps.check_phase == "wait" and ps.current.piece == "V",
+         lambda plant, root: _push(plant, root, "V", [0.0, 0.0035, 0.0]))])
     assert pushed_at is not None and state.mode == "DONE", state.timeline
     check = next(c for c in state.checks if c["piece"] == "V")
     assert check["verdict"] == "wrong" and check["t"] >= pushed_at

@@ -7,7 +7,10 @@
 #   gripper.port / baud  the Dynamixel U2D2's serial port and baud rate (2-DOF gripper)
 #   cam_wrist.serial     the RealSense's serial number (`rs-enumerate-devices`)
 #   cam_ceiling.port     the still camera's gphoto2 port (`gphoto2 --auto-detect`)
-# Run: python -m soma_drake.hardware --scenario diagrams/hardware.yaml [--scenario_name two_dof] [--plan trial] --dry-run
+# Run (the closed loop: wrist-camera survey, plan, execute, verify, recover, as in the simulation):
+#   python -m soma_drake.hardware --scenario diagrams/hardware.yaml [--scenario_name two_dof] --dry-run
+#   python -m soma_drake.hardware --scenario diagrams/hardware.yaml [--scenario_name two_dof]
+# (--plan assembly: the open loop from the layout below; --plan trial: a commissioning move.)
 # Frames as in sim.yaml: W = table frame T, the UR5e base at the origin, turned 180 deg.
 
 .base: &base
@@ -67,6 +70,8 @@
         base_frame: gripper::camera_mount
       rgb: true
       depth: true
+      # The robot's own pixels, rendered from the measured joints: perception masks them.
+      label: true
   visualization:
     publish_period: 0.04
     publish_proximity: false
@@ -117,7 +122,10 @@ two_dof:
       serial: "123456789012"
 
 # The arm and the Robotiq with recorded wrist-camera frames instead of the RealSense; one
-# T block (for `--plan trial` commissioning runs and the replay tests).
+# T block (for `--plan trial` commissioning runs and the replay tests). For the closed loop
+# on recorded frames, record them from a simulated closed loop of the same scene
+# (`python -m soma_drake.sim --record_wrist recordings/cam_wrist ...`) and play them by the
+# camera's pose: `cam_wrist: !ReplayCamera {folder: recordings/cam_wrist, play: pose}`.
 replay:
   <<: *base
   gripper: 1dof

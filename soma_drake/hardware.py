@@ -1,20 +1,28 @@
 """`python -m soma_drake.hardware --scenario FILE [--dry-run]`: run the hardware station.
 
 Loads a hardware scenario (e.g. diagrams/hardware.yaml), builds the hardware station
-(the same port names as the simulated one) and the same MotionController the simulation
-uses, connects every driver, reads the robot, and plays in real time either the assembly
-(`--plan assembly`, the default: the simulation's open-loop pipeline, planned from the
-scenario's layout, timed and collision-checked) or a short commissioning trial
-(`--plan trial`), after a lead-in move from the measured joints to the plan's start. Every
-motion is also checked against the arm driver's limits before anything moves, and the
-robot's measured joints must be within the driver's `max_start_distance` of the plan's
-start joints (the scenario's `default_joint_positions`).
+(the same port names as the simulated one), connects every driver, reads the robot (its
+measured joints must be within the arm driver's `max_start_distance` of the plan's start
+joints, the scenario's `default_joint_positions`) and runs in real time one of:
 
-`--dry-run` connects, reads state and checks the plan against the measured pose, and
-moves nothing. Bad input (a missing or malformed file or field, an unreachable host, a
-wrong port, the robot away from the plan's start) is one line on stderr and exit code 2;
-a halt while running (protective or emergency stop, lost connection, gripper fault) is
-one line and exit code 1.
+* `--plan closed_loop` (the default): the simulation's closed loop (`closed_loop.py`) on
+  the hardware station -- the same PlannerSystem, TriggeredPerception (wrist depth, or
+  `--perception rgb+depth`) and MotionController: survey with the wrist camera, plan,
+  execute each move, confirm it from a wrist view, recover. The loop starts from the
+  measured joints. Writes report.json and the time split into `--out`. Exit 0 when the
+  planner reaches DONE, 1 when it FAILED (one line saying why) or a driver halted;
+* `--plan assembly`: the open loop, the simulation's pipeline planned from the scenario's
+  layout, timed and collision-checked, after a lead-in from the measured joints;
+* `--plan trial`: a short commissioning trial of the base and wrist joints.
+
+Every open-loop motion is checked against the arm driver's limits before anything moves.
+`--dry-run` connects, reads state and checks against the measured pose the plan (open
+loop) or the closed loop's first planned trajectories (the planner's first update, from
+the measured joints: the survey's first verified move), and moves nothing. Bad input (a
+missing or malformed file or field, an unreachable host, a wrong port, a bad replay
+folder, the robot away from the plan's start) is one line on stderr and exit code 2; a
+halt while running (protective or emergency stop, lost connection, gripper fault) is one
+line and exit code 1.
 """
 
 from __future__ import annotations
@@ -22,10 +30,11 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from soma_drake.cli import OneLineErrorParser, one_line, run_guarded
+from soma_drake.cli import OneLineErrorParser, float_in, make_output_dir, one_line, output_dir, run_guarded
 from soma_drake.errors import ConfigError, DriverError
 
 PROG = "python -m soma_drake.hardware"
@@ -37,9 +46,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", required=True, metavar="FILE", help="scenario file (e.g. diagrams/hardware.yaml)")
     p.add_argument("--scenario_name", default="default", help="scenario in the file (default: default)")
     p.add_argument("--scenario_text", default="{}", help="YAML overrides of Scenario fields")
-    p.add_argument("--plan", choices=("assembly", "trial"), default="assembly",
-                   help="assembly: plan and build the scenario's target (default); trial: a short verified "
-                        "commissioning move of the base and wrist joints")
+    p.add_argument("--plan", choices=("closed_loop", "assembly", "trial"), default="closed_loop",
+                   help="closed_loop: the simulation's closed loop (wrist-camera survey, plan, execute, verify, "
+                        "recover; the default); assembly: the open loop, planned from the scenario's layout; "
+                        "trial: a short verified commissioning move of the base and wrist joints")
+    p.add_argument("--perception", choices=("depth", "rgb+depth"), default="depth",
+                   help="the closed loop's perception (default: depth)")
+    p.add_argument("--out", type=output_dir, default=Path("out/hardware"), metavar="DIR",
+                   help="the closed loop's report directory (default: out/hardware; made if missing)")
+    p.add_argument("--max_time", type=float_in(0.0, 86400.0, low_open=True), default=900.0, metavar="S",
+                   help="end the closed loop after this many seconds (default: 900)")
     p.add_argument("--dry-run", action="store_true", help="connect, read and check; move nothing")
     p.add_argument("--meshcat", action="store_true", help="show the measured robot in Meshcat")
     p.add_argument("--verbose", action="store_true", help="log the drivers' messages (INFO) on stderr")
@@ -57,6 +73,15 @@ def run(args) -> int:
     if not is_hardware_scenario(scenario):
         raise ConfigError(f"{args.scenario}:{args.scenario_name}: no hardware drivers (!UrRtdeDriver ...); "
                           f"simulated scenarios run in the simulation")
+    closed = args.plan == "closed_loop"
+    if closed:
+        from soma_drake.closed_loop import _check_mode
+
+        _check_mode(scenario, args.perception)
+        if "cam_wrist" not in scenario.model_drivers:
+            raise ConfigError(f"{args.scenario}:{args.scenario_name}: the closed loop needs a camera driver for "
+                              f"the wrist camera (model_drivers.cam_wrist: !RealSenseCamera or !ReplayCamera)")
+        out = make_output_dir(args.out, "--out") if not args.dry_run else None
     meshcat = None
     if args.meshcat:
         from pydrake.geometry import StartMeshcat
@@ -79,6 +104,8 @@ def run(args) -> int:
             raise ConfigError(f"the robot is {distance[j]:.3f} rad from the plan's start joints (joint {j + 1}: "
                               f"measured {q[j]:+.4f}, planned {q_start[j]:+.4f}; limit {limit} rad): move it to the "
                               f"start or set the ur5e default_joint_positions")
+        if closed:
+            return _closed_loop(args, scenario.with_arm_initial_q(q), station, arm, q, out)
         if args.plan == "trial":
             motions = trial_motions(scenario, q)
             verify_motions(scenario, motions, arm.config)
@@ -95,6 +122,54 @@ def run(args) -> int:
         return _play(scenario, station, q, motions, total)
     finally:
         close_station(station)
+
+
+def _closed_loop(args, scenario, station, arm, q, out) -> int:
+    """The closed loop on the connected station, from the measured joints q (the start of
+    `scenario`); --dry-run: the planner's first trajectories checked, nothing moved."""
+    from soma_drake.closed_loop import first_planned_motions, make_planner, run_closed_loop
+    from soma_drake.report import Progress
+    from soma_drake.station.hardware.hardware_station import display_plant
+    from soma_drake.station.hardware.trial_motion import verify_motions
+
+    if args.dry_run:
+        print("closed loop: the planner's first update (from the measured joints)...", flush=True)
+        planner = make_planner(scenario, args.perception, station, display_plant(station), hardware=True)
+        motions = first_planned_motions(planner)
+        start = motions[0].q.value(motions[0].q.start_time()).ravel()
+        gap = float(np.abs(start - q).max())
+        if gap > arm.config.max_start_distance:
+            raise ConfigError(f"closed loop: the first trajectory starts {gap:.3f} rad from the measured joints "
+                              f"(limit {arm.config.max_start_distance} rad)")
+        verify_motions(scenario, motions, arm.config, collisions=False)
+        for m in motions:
+            print(f"first trajectory: {m.label}, {m.duration:.2f} s, starts {gap:.1e} rad from the measured "
+                  f"joints; within the ur5e driver's limits", flush=True)
+        print("dry run: nothing moved", flush=True)
+        return 0
+    print(f"closed loop ({args.perception}): survey, plan, execute, verify; report in {out}", flush=True)
+    from soma_drake.errors import DriverError
+
+    try:
+        run = run_closed_loop(scenario, out, perception=args.perception, station=station, replay=False,
+                              max_time=args.max_time, progress=Progress(sys.stdout),
+                              on_stage=lambda text: print(text, flush=True))
+    except DriverError as e:
+        print(f"{PROG}: {one_line(e)}", file=sys.stderr)
+        return EXIT_HALTED
+    r = run.report
+    for entry in r["state_timeline"]:
+        print(f"t = {entry['t']:7.2f} s  {entry['state']:<14} {entry['note']}", flush=True)
+    arm_info = r["hardware"]["arm"]
+    print(f"ur5e: {arm_info['commands_sent']} servoJ commands, held through {arm_info['holds']} pauses "
+          f"({arm_info['held_s']:.1f} s)", flush=True)
+    if r["planner_state"] != "DONE":
+        reason = r["planner_error"] or ("timed out" if r["timed_out"] else "stopped")
+        print(f"{PROG}: planner {r['planner_state']}: {one_line(reason)}", file=sys.stderr)
+        return EXIT_HALTED
+    print(f"done: {r['shape']} built in {r['simulated_assembly_time_s']:.1f} s ({r['moves']} moves, "
+          f"{len(r['build_checks'])} build checks); wrote {run.paths['report']}", flush=True)
+    return 0
 
 
 def _play(scenario, station, q_measured, motions, total: float) -> int:

@@ -73,6 +73,9 @@ def build_parser() -> OneLineErrorParser:
     p.add_argument("--relook", action="store_true",
                    help="with depth perception: look at each block again from above it before its pickup "
                         "(a block moved since the survey is re-planned from where it is seen)")
+    p.add_argument("--record_wrist", type=output_dir, default=None, metavar="FOLDER",
+                   help="with depth perception: record the wrist camera's frames at every capture into FOLDER, "
+                        "a replay folder for `!ReplayCamera {folder: FOLDER, play: pose}` on the hardware station")
     return p
 
 
@@ -228,6 +231,10 @@ def _run(args) -> int:
         from soma_drake.errors import ConfigError
 
         raise ConfigError(f"--relook needs --perception depth or rgb+depth, not {args.perception}")
+    if args.record_wrist is not None and args.perception not in ("depth", "rgb+depth"):
+        from soma_drake.errors import ConfigError
+
+        raise ConfigError(f"--record_wrist needs --perception depth or rgb+depth, not {args.perception}")
     scenario = load(args)
     observe = args.target == "observe"
     out = make_output_dir(args.out, "--out")
@@ -242,7 +249,8 @@ def _run(args) -> int:
                                  replay=args.replay, live=args.meshcat, extra=dict(extra, relook=args.relook),
                                  on_stage=lambda text: print(text, flush=True),
                                  planner_options={"relook": args.relook,
-                                                  "target": "observe" if observe else "given"})
+                                                  "target": "observe" if observe else "given"},
+                                 record_wrist=args.record_wrist)
         r = result.report
         seen = r.get("target") or {}
         if seen.get("source") == "observed" and "cells" in seen:

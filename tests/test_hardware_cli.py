@@ -139,12 +139,12 @@ def test_a_protective_stop_during_a_run_is_one_line_and_exit_1(folder):
 
 
 def test_the_assembly_plan_is_made_from_the_scenario_layout_before_anything_moves(folder):
-    # The default --plan is the simulation's pipeline (plan, trajectories, collision check):
+    # --plan assembly is the simulation's open-loop pipeline (plan, trajectories, collision check):
     # the replay scenario's single T block cannot make a cube, which is found before any motion.
     ur_host, robotiq_host = fresh_host(), fresh_host()
     with FakeUr(ur_host, q0=Q_START) as ur, FakeRobotiq(robotiq_host):
         result = hardware("--scenario", HARDWARE, "--scenario_name", "replay", "--scenario_text",
-                          overrides(ur_host, robotiq_host, folder))
+                          overrides(ur_host, robotiq_host, folder), "--plan", "assembly")
         assert result.returncode == 2 and result.stderr.count("\n") == 1, result.stderr
         assert "layout lacks block(s)" in result.stderr and "needed for shape 'cube'" in result.stderr
         assert "planning the assembly" in result.stdout
@@ -183,7 +183,7 @@ def test_a_two_block_assembly_is_built_through_the_fake_ur_and_servos(folder, tm
                    f"gripper: !DynamixelGripperDriver {{port: {bus.port}, motor_ids: [1, 2]}}, "
                    f"cam_wrist: !ReplayCamera {{folder: '{folder}'}}}}")
         result = hardware("--scenario", HARDWARE, "--scenario_name", "replay", "--scenario_text",
-                          "{" + scene + ", " + drivers + "}", timeout=240)
+                          "{" + scene + ", " + drivers + "}", "--plan", "assembly", timeout=240)
         print(result.stdout, result.stderr[-2000:])
         assert result.returncode == 0, result.stderr
         assert "plan: 4 verified motions" in result.stdout and "done in" in result.stdout

@@ -70,6 +70,7 @@ def test_streams_a_trajectory_and_reads_the_joints_back(fake_ur):
         # mid-way the robot is moving and the driver's reading is at most a few ticks old
         assert np.abs(np.array(robot["q"]) - Q0).max() > 0.1
         assert np.abs(measured - np.array(robot["q"])).max() < 0.05
+        assert robot["watchdog_freq"] == 10.0  # strict while the command moves
         simulator.AdvanceTo(2.0)
         status = driver.status(context)
         assert not status.halted and status.error == ""
@@ -79,7 +80,7 @@ def test_streams_a_trajectory_and_reads_the_joints_back(fake_ur):
               f"{status.commands_sent} servoJ commands")
         assert np.abs(np.array(robot["q"]) - q1).max() < 1e-3
         assert np.abs(driver.GetOutputPort("position_measured").Eval(context) - q1).max() < 1e-3
-        assert robot["watchdog_freq"] == 10.0 and robot["payload"] == 1.0
+        assert robot["watchdog_freq"] == 0.2 and robot["payload"] == 1.0  # relaxed once the command rests
     finally:
         driver.close()
     events = fake_ur.call("state")["events"]
@@ -130,17 +131,72 @@ def test_a_command_over_the_speed_limit_is_refused_before_it_is_sent(fake_ur):
 
 
 def test_the_robot_watchdog_stops_the_script_when_commands_stop(fake_ur):
-    simulator, driver = arm_loop(fake_ur.host, rest_to_rest(Q0, Q0 + DQ, 2.0), watchdog_frequency=20.0)
+    # max_hold 0.01 s: the driver's hold ends at once, as for a process hung for longer than max_hold
+    simulator, driver = arm_loop(fake_ur.host, rest_to_rest(Q0, Q0 + DQ, 2.0), watchdog_frequency=20.0,
+                                 max_hold=0.01)
     try:
         simulator.Initialize()
         simulator.AdvanceTo(0.3)
-        time.sleep(0.3)  # the application stalls: no servoJ for 0.3 s > 1 / 20 Hz
+        time.sleep(0.3)  # the application stalls mid-motion: no servoJ for 0.3 s > 1 / 20 Hz
         assert fake_ur.call("state")["runtime_state"] == 1  # STOPPED by the watchdog
         with pytest.raises(DriverError, match="control script is not running"):
             simulator.AdvanceTo(1.0)
     finally:
         driver.close()
     assert any("RTDE watchdog" in e for e in fake_ur.call("state")["events"])
+
+
+def _pause(simulator, driver, fake_ur, seconds: float):
+    """The diagram pauses for `seconds` of wall time (an update that plans), then goes on
+    at real time (the closed loop's RealtimeGuard cuts the pause out of the pacing)."""
+    from soma_drake.station.hardware.realtime import realtime_monitor
+
+    guard = realtime_monitor(simulator)
+    before = fake_ur.call("state")
+    time.sleep(seconds)
+    during = fake_ur.call("state")
+    return guard, before, during
+
+
+def test_a_pause_at_rest_is_held_through_and_the_stream_resumes(fake_ur):
+    q1 = Q0 + DQ
+    simulator, driver = arm_loop(fake_ur.host, rest_to_rest(Q0, q1, 1.0), watchdog_frequency=10.0)
+    try:
+        simulator.Initialize()
+        simulator.AdvanceTo(1.2)  # the arm has arrived; the command stands still
+        guard, before, during = _pause(simulator, driver, fake_ur, 1.5)  # 15 watchdog periods
+        print(f"during the pause: runtime state {during['runtime_state']}, watchdog {during['watchdog_freq']} Hz, "
+              f"{during['servo_count'] - before['servo_count']} servoJ held")
+        assert during["runtime_state"] == 2 and during["watchdog_freq"] == 0.2  # PLAYING, relaxed at rest
+        assert during["servo_count"] - before["servo_count"] > 0.5 * 125 * 1.5  # the hold thread streamed
+        assert np.abs(np.array(during["q"]) - q1).max() < 1e-3  # standing at the command
+        simulator.AdvanceTo(2.0)
+        assert guard.pauses == 1  # the pause was cut out of the pacing: no catch-up sprint after it
+        status = driver.status(driver.GetMyContextFromRoot(simulator.get_context()))
+        assert not status.halted and status.holds == 1 and status.held_s > 0
+    finally:
+        driver.close()
+    assert not any("watchdog" in e for e in fake_ur.call("state")["events"])
+
+
+def test_a_pause_mid_motion_is_held_and_a_protective_stop_in_a_pause_halts_at_resume(fake_ur):
+    simulator, driver = arm_loop(fake_ur.host, rest_to_rest(Q0, Q0 + DQ, 2.0), watchdog_frequency=10.0)
+    try:
+        simulator.Initialize()
+        simulator.AdvanceTo(0.6)  # moving: the strict watchdog, only the hold thread keeps the script
+        before = fake_ur.call("state")
+        time.sleep(0.6)
+        during = fake_ur.call("state")
+        assert before["watchdog_freq"] == 10.0 and during["runtime_state"] == 2, during["events"]
+        fake_ur.call("protective_stop")
+        time.sleep(0.2)
+        with pytest.raises(DriverError, match="protective stop"):
+            simulator.AdvanceTo(2.5)
+        t = driver.GetMyContextFromRoot(simulator.get_context()).get_time()
+        assert t < 0.65  # halted at the first updates after the pause, not played on
+    finally:
+        driver.close()
+    assert np.abs(np.array(fake_ur.call("state")["qd"])).max() < 1e-9
 
 
 def test_an_unreachable_host_is_one_clear_error():

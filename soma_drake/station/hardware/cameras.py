@@ -17,7 +17,12 @@ A replay folder holds `index.yaml`:
 
 `t` is the frame's capture time on the station's clock (s from the start); `rgb` a PNG
 (colour), `depth` an NPY of float32 metres (0 = no return); either may be missing.
-`write_replay_folder` writes one.
+`write_replay_folder` writes one; `WristRecorder` (station.hardware.wrist_recorder)
+records one from a simulated closed loop, a frame at every wrist capture.
+
+The replay camera plays its frames by time (`play: time`, the default) or, for a closed
+loop whose timing is not the recording's, by the camera's pose (`play: pose`: the frame
+recorded nearest the pose on the camera's `X_WC` input, the station's `{camera}.X_WC`).
 
 pyrealsense2 and gphoto2 belong to the optional `hardware` extra and are imported when
 such a camera connects; neither device can be emulated here, so those two drivers are
@@ -100,14 +105,12 @@ class CameraSystem(LeafSystem):
     def _calc_rgb(self, context, output):
         frame = self._get(context)
         image = output.get_mutable_value()
-        if frame.rgb is not None:
-            image.mutable_data[:] = frame.rgb
+        image.mutable_data[:] = frame.rgb if frame.rgb is not None else 0
 
     def _calc_depth(self, context, output):
         frame = self._get(context)
         image = output.get_mutable_value()
-        if frame.depth is not None:
-            image.mutable_data[:, :, 0] = frame.depth
+        image.mutable_data[:, :, 0] = frame.depth if frame.depth is not None else 0.0
 
     def connect(self) -> None:
         pass
@@ -115,8 +118,9 @@ class CameraSystem(LeafSystem):
     def close(self) -> None:
         pass
 
-    def _fetch(self, t: float, status: CameraStatus):
-        """The newest frame not yet on the outputs as (rgb, depth, t_frame, index), or None."""
+    def _fetch(self, context, t: float, status: CameraStatus):
+        """The newest frame not yet on the outputs as (rgb, depth, t_frame, index), or None
+        (a fifth element, a note, goes to `status.error`)."""
         raise NotImplementedError
 
     def _initialize(self, context, state):
@@ -128,14 +132,16 @@ class CameraSystem(LeafSystem):
         t = context.get_time()
         frame = self._get(context)
         try:
-            fetched = self._fetch(t, frame.status)
+            fetched = self._fetch(context, t, frame.status)
             error = ""
         except DriverError as e:
             fetched, error = None, str(e)
         s = frame.status
         if fetched is not None:
-            rgb, depth, t_frame, index = fetched
-            s = dc.replace(s, frames=s.frames + 1, t_frame=float(t_frame), frame_index=int(index))
+            rgb, depth, t_frame, index, *note = fetched
+            error = note[0] if note else ""
+            s = dc.replace(s, frames=s.frames + 1, t_frame=float(t_frame), frame_index=int(index),
+                           cursor=int(index) if index >= 0 else s.cursor)
             frame = _Frame(rgb if rgb is not None else frame.rgb, depth if depth is not None else frame.depth, s)
         age = float(t - s.t_frame) if s.frames else math.inf
         s = dc.replace(s, age=age, late=bool(age > self.max_frame_age), error=error)
@@ -191,17 +197,24 @@ def read_replay_index(folder: str | Path, where: str) -> dict:
     return index
 
 
+PLAY_MODES = ("time", "pose")
+
+
 class ReplayCameraSystem(CameraSystem):
-    """Plays the frames of a replay folder at their recorded times (see the module docstring).
+    """Plays the frames of a replay folder at their recorded times, or by the camera's pose
+    (`config.play`; see the module docstring).
 
     With the scenario's CameraConfig of this camera, the ports follow it (size, rgb, depth)
     and the folder is read when the camera connects (building a station touches no file);
-    without one, the folder's index is read here."""
+    without one, the folder's index is read here. With `play: pose` the system has an
+    input `X_WC` (RigidTransform), the camera's pose now (W is the table frame T)."""
 
     def __init__(self, config: ReplayCamera, name: str, camera_config=None):
         self.where = f"model_drivers.{name}"
         self.folder = Path(config.folder)
         self.loop, self.fps = config.loop, config.fps
+        self.play = config.play
+        self.tolerance = (float(config.position_tolerance), float(config.angle_tolerance))
         self.index = None
         if camera_config is None:
             self._read_index()
@@ -211,6 +224,11 @@ class ReplayCameraSystem(CameraSystem):
         else:
             size, rgb, depth = (camera_config.width, camera_config.height), camera_config.rgb, camera_config.depth
         super().__init__(name, size[0], size[1], 1.0 / config.fps, config.max_frame_age, rgb, depth)
+        self._has = (rgb, depth)
+        if self.play == "pose":
+            from pydrake.math import RigidTransform
+
+            self._X_WC = self.DeclareAbstractInputPort("X_WC", AbstractValue.Make(RigidTransform()))
 
     def _read_index(self) -> None:
         index = read_replay_index(self.folder, self.where)
@@ -220,17 +238,53 @@ class ReplayCameraSystem(CameraSystem):
         self.index = index
         self._times = np.array([f["t"] for f in index["frames"]])
         self.duration = index["frames"][-1]["t"] + 1.0 / self.fps
+        if self.play == "pose":
+            missing = [i for i, f in enumerate(index["frames"]) if f.get("X_TC") is None]
+            if missing:
+                raise ConfigError(f"{self.where}: play: pose needs every frame's camera pose, but frames[{missing[0]}] "
+                                  f"in {str(self.folder / INDEX_FILE)!r} has no X_TC")
+            X = [self.X_TC(i) for i in range(len(index["frames"]))]
+            self._p = np.array([x[:3, 3] for x in X])
+            self._R = np.array([x[:3, :3] for x in X])
 
     def connect(self) -> None:
         if self.index is None:
             self._read_index()
 
-    def _fetch(self, t: float, status: CameraStatus):
+    def _fetch(self, context, t: float, status: CameraStatus):
+        if self.play == "pose":
+            return self._fetch_by_pose(context, t, status)
         t_play = t % self.duration if self.loop else t
         i = int(np.searchsorted(self._times, t_play, side="right")) - 1
         if i < 0 or (i == status.frame_index and status.frames):
             return None
         return (*self.load(i), t - (t_play - self._times[i]), i)
+
+    def pose_errors(self, X_WC: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(position error m, angle error rad) of every frame's recorded pose from X_WC (4x4)."""
+        d = np.linalg.norm(self._p - X_WC[:3, 3], axis=1)
+        cos = (np.einsum("nij,ij->n", self._R, X_WC[:3, :3]) - 1.0) / 2.0
+        return d, np.arccos(np.clip(cos, -1.0, 1.0))
+
+    def _fetch_by_pose(self, context, t: float, status: CameraStatus):
+        if not self._X_WC.HasValue(context):
+            raise DriverError(f"camera {self.name}: play: pose needs the camera pose on its X_WC input")
+        d, a = self.pose_errors(self._X_WC.Eval(context).GetAsMatrix4())
+        ok = np.flatnonzero((d <= self.tolerance[0]) & (a <= self.tolerance[1]))
+        if not ok.size:
+            if status.frames and status.frame_index == -1:
+                return None  # blank already
+            j = int(np.argmin(d + 0.1 * a))  # 0.1 m per rad: the nearest, for the note only
+            blank = (np.zeros((self.height, self.width, 4), np.uint8) if self._has[0] else None,
+                     np.zeros((self.height, self.width), np.float32) if self._has[1] else None)
+            return (*blank, t, -1, f"camera {self.name}: no recorded frame within {self.tolerance[0]:g} m / "
+                                   f"{self.tolerance[1]:g} rad of the camera pose (nearest: frame {j}, "
+                                   f"{1e3 * d[j]:.1f} mm, {np.degrees(a[j]):.1f} deg); the images are blank")
+        later = ok[ok >= max(status.cursor, 0)]
+        i = int(later[0] if later.size else ok[np.argmin(d[ok])])
+        if i == status.frame_index:
+            return None
+        return (*self.load(i), t, i)
 
     def load(self, i: int) -> tuple[np.ndarray | None, np.ndarray | None]:
         """(rgba, depth) of frame i, read from the folder (DriverError for a bad file)."""
@@ -329,7 +383,7 @@ class RealSenseSystem(CameraSystem):
         if pipeline is not None:
             pipeline.stop()
 
-    def _fetch(self, t: float, status: CameraStatus):
+    def _fetch(self, context, t: float, status: CameraStatus):
         frames = self._pipeline.poll_for_frames()  # never blocks
         if not frames:
             return None
@@ -394,7 +448,7 @@ class GPhoto2System(CameraSystem):
         if camera is not None:
             camera.exit()
 
-    def _fetch(self, t: float, status: CameraStatus):
+    def _fetch(self, context, t: float, status: CameraStatus):
         with self._lock:
             latest, self._latest = self._latest, None
         if latest is None:
@@ -412,6 +466,15 @@ def make_camera_system(config, name: str, camera_config=None) -> CameraSystem:
     if not (math.isfinite(config.max_frame_age) and config.max_frame_age > 0):
         raise ConfigError(f"{where}.max_frame_age must be a positive number, got {config.max_frame_age}")
     if isinstance(config, ReplayCamera):
+        if config.play not in PLAY_MODES:
+            raise ConfigError(f"{where}.play must be one of {', '.join(PLAY_MODES)}, got {config.play!r}")
+        for field in ("position_tolerance", "angle_tolerance"):
+            value = getattr(config, field)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"{where}.{field} must be a positive number, got {value}")
+        if config.play == "pose" and camera_config is None:
+            raise ConfigError(f"{where}: play: pose needs the camera's pose: add cameras.{name} (its X_PB) to "
+                              f"the scenario")
         system = ReplayCameraSystem(config, name, camera_config)
     elif isinstance(config, RealSenseCamera):
         system = RealSenseSystem(config, name)
@@ -427,4 +490,4 @@ def make_camera_system(config, name: str, camera_config=None) -> CameraSystem:
 
 
 __all__ = ["CameraSystem", "ReplayCameraSystem", "RealSenseSystem", "GPhoto2System", "make_camera_system",
-           "read_replay_index", "write_replay_folder", "require_fresh_frame", "INDEX_FILE"]
+           "read_replay_index", "write_replay_folder", "require_fresh_frame", "INDEX_FILE", "PLAY_MODES"]

@@ -29,7 +29,13 @@ class UrRtdeDriver:
     [x_min, x_max, y_min, y_max, z_min, z_max] (m, in the robot's base frame as the
     pendant shows it). The robot's RTDE watchdog stops the control script when no
     command arrives for 1/watchdog_frequency s; the driver halts when no new robot
-    data arrives for `stale_timeout` s.
+    data arrives for `stale_timeout` s. The closed loop plans and perceives inside updates
+    that pause the diagram for up to seconds, while the arm is commanded at rest: while the
+    commanded speed is below 0.01 rad/s the driver relaxes the watchdog to
+    `rest_watchdog_frequency` (and restores `watchdog_frequency` before the next moving
+    command), and after half a watchdog period without an update a background thread
+    streams servoJ at the last command sent (the arm stands at the commanded position), for
+    at most `max_hold` s; then it stops and the robot's watchdog stops the script.
     """
 
     host: str = "192.168.1.10"
@@ -49,6 +55,8 @@ class UrRtdeDriver:
     max_tracking_error: float = 0.25  # rad
     max_start_distance: float = 0.05  # rad, planned start vs measured joints (--dry-run)
     connect_timeout: float = 5.0  # s
+    max_hold: float = 60.0  # s, the longest hold of the arm while the diagram is paused
+    rest_watchdog_frequency: float = 0.2  # Hz, the watchdog while the command stands still
 
     @property
     def control_period(self) -> float:
@@ -132,12 +140,24 @@ class GPhoto2Camera:
 @dc.dataclass
 class ReplayCamera:
     """Plays recorded frames: a folder with `index.yaml` (see cameras.write_replay_folder)
-    listing each frame's time (s) and its rgb (PNG) and depth (NPY, metres) files."""
+    listing each frame's time (s), its rgb (PNG) and depth (NPY, metres) files and the
+    camera pose it was taken from (X_TC).
+
+    `play` chooses the frame on the outputs: "time" (the default) the frame recorded last
+    at or before the station's time; "pose" the frame recorded nearest the camera's pose
+    now (the station's `{camera}.X_WC`, from the measured joints), within
+    `position_tolerance` (m) and `angle_tolerance` (rad) -- for a closed loop, whose timing
+    differs from the recording's; among frames within tolerance of the same pose the first
+    not before the last one served (capture order). Away from every recorded pose the
+    outputs are blank (depth 0: no return) and `status.error` says so."""
 
     folder: str = ""
     fps: float = 10.0  # how often the driver looks for the next frame
     max_frame_age: float = 1.0  # s: a frame older than this is late
-    loop: bool = False  # start over after the last frame
+    loop: bool = False  # start over after the last frame (play: time)
+    play: str = "time"  # time | pose
+    position_tolerance: float = 0.01  # m (play: pose)
+    angle_tolerance: float = 0.05  # rad (play: pose)
 
     @property
     def control_period(self) -> float:

@@ -51,7 +51,8 @@ class CameraStatus:
 
     connected: bool = False
     frames: int = 0
-    frame_index: int = -1  # the replay camera's index entry on the outputs (-1 live or none)
+    frame_index: int = -1  # the replay camera's index entry on the outputs (-1 live, none or blank)
+    cursor: int = -1  # the replay camera's last index entry served (-1 none yet)
     t_frame: float = -1.0  # capture time of the frame on the outputs, s (station clock)
     age: float = float("inf")  # s, at the last update
     late: bool = True

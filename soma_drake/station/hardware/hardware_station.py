@@ -10,13 +10,18 @@ outputs  ur5e.position_measured, ur5e.velocity_estimated, ur5e.state_estimated,
          ur5e.status (UrStatus)
          gripper.state_measured (2,), gripper.tilt_state_measured (2,) (2-DOF),
          gripper.force_measured (1,) (an estimate, see the gripper drivers), gripper.status
-         {camera}.rgb_image / .depth_image / .status for each camera driver, and
-         {camera}.X_WC when `scenario.cameras` poses that camera
+         {camera}.rgb_image / .depth_image / .status for each camera driver,
+         {camera}.X_WC when `scenario.cameras` poses that camera, and
+         {camera}.label_image when that CameraConfig sets `label: true`: the robot's own
+         pixels, rendered (VTK) from the display plant at the measured joints -- the label
+         image the simulated camera renders, so perception masks the robot the same way
+         (the labels are display-plant body indices; the display plant has no blocks)
          query_object: the display plant's SceneGraph
 
 The display plant (a MultibodyPlant + SceneGraph with no dynamics: the scenario's
 directives and the gripper, no blocks) takes its joint positions from the measured
-joints, so Meshcat shows the real robot. The sim-only outputs (body_poses,
+joints, so Meshcat shows the real robot; `display_plant(station)` returns it. A replay
+camera with `play: pose` gets the camera's X_WC on its input. The sim-only outputs (body_poses,
 contact_results, plant_state) do not exist here.
 
 Driver dispatch is plain Python on the config type, as in the sim station; a scenario
@@ -94,6 +99,10 @@ class DisplayPositions(LeafSystem):
         self.DeclareVectorInputPort("tilt_state", 2)
         self.DeclareVectorOutputPort("positions", plant.num_positions(), self._calc)
 
+    @property
+    def plant(self) -> MultibodyPlant:
+        return self._plant
+
     def _calc(self, context, output):
         q = self._default.copy()
         q[self._arm] = self.get_input_port(0).Eval(context)
@@ -119,6 +128,32 @@ class FramePose(LeafSystem):
     def _calc(self, context, output):
         self._plant.SetPositions(self._scratch, self.get_input_port(0).Eval(context))
         output.set_value(self._frame.CalcPoseInWorld(self._scratch) @ self._X_PB)
+
+
+def _add_label_camera(builder: DiagramBuilder, plant: MultibodyPlant, scene_graph: SceneGraph, name: str,
+                      camera) -> None:
+    """`{name}.label_image`: an RgbdSensor on the display scene graph at the camera's mount
+    (its CameraConfig's intrinsics), rendering labels with a VTK render engine."""
+    from pydrake.geometry import MakeRenderEngineVtk, RenderEngineVtkParams
+    from pydrake.systems.sensors import RgbdSensor
+
+    renderer = camera.renderer_name
+    if not scene_graph.HasRenderer(renderer):
+        scene_graph.AddRenderer(renderer, MakeRenderEngineVtk(RenderEngineVtkParams()))
+    base = camera.X_PB.base_frame or "world"
+    frame = plant.world_frame() if base == "world" else _frame(plant, base)
+    X_BC = frame.GetFixedPoseInBodyFrame() @ camera.X_PB.GetDeterministicValue()
+    color, depth = camera.MakeCameras()
+    sensor = builder.AddNamedSystem(f"{name}.robot_labels", RgbdSensor(
+        plant.GetBodyFrameIdOrThrow(frame.body().index()), X_BC, color, depth))
+    builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
+    builder.ExportOutput(sensor.label_image_output_port(), f"{name}.label_image")
+
+
+def robot_body_labels(plant: MultibodyPlant) -> list[int]:
+    """The render labels of the robot's bodies on the display plant (arm + gripper):
+    MultibodyPlant labels a body's perception geometry with its body index."""
+    return sorted(int(b) for m in (ARM, GRIPPER) for b in plant.GetBodyIndices(plant.GetModelInstanceByName(m)))
 
 
 def _frame(plant: MultibodyPlant, scoped: str):
@@ -231,6 +266,10 @@ def make_hardware_station(scenario, meshcat: Meshcat | None = None) -> Diagram:
                                                                      X_PB.GetDeterministicValue()))
             builder.Connect(display.GetOutputPort("positions"), pose.get_input_port(0))
             builder.ExportOutput(pose.get_output_port(0), f"{name}.X_WC")
+            if systems[name].HasInputPort("X_WC"):  # a replay camera playing by pose
+                builder.Connect(pose.get_output_port(0), systems[name].GetInputPort("X_WC"))
+            if camera.label:
+                _add_label_camera(builder, plant, scene_graph, name, camera)
     if meshcat is not None:
         MeshcatVisualizer.AddToBuilder(builder, scene_graph.get_query_output_port(), meshcat, MeshcatVisualizerParams(
             publish_period=scenario.visualization.publish_period, role=Role.kIllustration))
@@ -239,6 +278,14 @@ def make_hardware_station(scenario, meshcat: Meshcat | None = None) -> Diagram:
     diagram.set_name("soma_hardware_station")
     log.info("hardware station built: drivers %s", ", ".join(f"{n} ({type(d).__name__})" for n, d in drivers.items()))
     return diagram
+
+
+def display_plant(station: Diagram) -> MultibodyPlant:
+    """The display plant of a hardware station (the robot at its measured joints)."""
+    for system in station.GetSystems():
+        if isinstance(system, DisplayPositions):
+            return system.plant
+    raise ConfigError("not a hardware station: it has no display plant")
 
 
 def station_drivers(station: Diagram) -> dict:
@@ -263,4 +310,4 @@ def close_station(station: Diagram) -> None:
 
 
 __all__ = ["make_hardware_station", "add_display_plant", "DisplayPositions", "FramePose", "station_drivers",
-           "connect_station", "close_station"]
+           "connect_station", "close_station", "display_plant", "robot_body_labels"]

@@ -15,6 +15,25 @@ already, or its RTDE watchdog stops it once the servoJ stream ends), shows the h
 stops within a period instead of hanging. `close()` sends `servoStop` and `stopScript`
 and disconnects (also at interpreter exit).
 
+Holding while the diagram is paused: the closed loop plans and perceives inside discrete
+updates that block the whole diagram for up to seconds of wall time, so this update is
+not called and the servoJ stream stops -- the robot's RTDE watchdog would stop the
+script. Two things keep it running. (1) The closed loop pauses while the arm is
+commanded at rest: while the commanded speed is below `REST_SPEED` the driver sets the
+robot's watchdog to `rest_watchdog_frequency` (a hung process still stops the script,
+later), and sets `watchdog_frequency` again before it sends the next command that moves.
+This needs no thread, so it also covers the calls that hold Python's GIL (a VTK render
+of the label image holds it for ~0.06 s, its first for ~0.16 s). (2) After half a
+watchdog period without an update (once streaming has started) a
+background thread streams servoJ at the last command sent, at the driver's rate: the
+robot stands at the commanded position (in the closed loop the arm is at rest while the
+planner works). It checks the robot at every step; a safety stop, a lost connection or a
+refused servoJ ends the hold and becomes the driver's halt at its next update. The hold
+lasts at most `max_hold` s (a hung process must not keep the robot's script alive); then
+the thread stops streaming, the robot's watchdog stops the script and the next update
+halts. Every control call is made under one lock (ur_rtde's interfaces are not
+thread-safe). `status.holds` / `status.held_s` count the holds and their total time.
+
 ur_rtde is the optional `hardware` extra; it is imported when a driver connects.
 """
 
@@ -24,6 +43,7 @@ import atexit
 import dataclasses as dc
 import logging
 import math
+import threading
 import time
 import weakref
 
@@ -42,6 +62,10 @@ N = 6
 RECEIVE_VARIABLES = ["timestamp", "actual_q", "actual_qd", "target_moment", "robot_mode", "safety_mode",
                      "safety_status_bits", "runtime_state", "robot_status_bits"]
 _PROTECTIVE_BIT, _ESTOP_BITS = 1 << 2, (1 << 5) | (1 << 6) | (1 << 7)
+#: The commanded joint speed below which the command is at rest (the watchdog relaxed), rad/s:
+#: a rest-to-rest trajectory passes below it in its last milliseconds, so the watchdog is
+#: relaxed by the time the controller reports the motion done and the planner starts work.
+REST_SPEED = 0.01
 _PLAYING = 2
 
 
@@ -56,6 +80,8 @@ class UrStatus:
     halted: bool = False
     robot_time: float = 0.0  # the controller's timestamp, s
     commands_sent: int = 0
+    holds: int = 0  # pauses of the diagram the driver held the arm through
+    held_s: float = 0.0  # their total wall time, s
     error: str = ""
 
     def __deepcopy__(self, memo):
@@ -96,12 +122,15 @@ def check_limits(config: UrRtdeDriver, where: str) -> None:
         raise ConfigError(f"{where}: tcp_offset needs 6 numbers and payload_cog 3")
     if not 0.0 <= config.payload <= 5.0:
         raise ConfigError(f"{where}.payload must be in [0, 5] kg (the UR5e's rating), got {config.payload}")
+    if config.rest_watchdog_frequency > config.watchdog_frequency:
+        raise ConfigError(f"{where}.rest_watchdog_frequency ({config.rest_watchdog_frequency} Hz) must not be above "
+                          f"watchdog_frequency ({config.watchdog_frequency} Hz)")
     if not 0.03 <= config.lookahead_time <= 0.2:
         raise ConfigError(f"{where}.lookahead_time must be in [0.03, 0.2] s, got {config.lookahead_time}")
     if not 100.0 <= config.gain <= 2000.0:
         raise ConfigError(f"{where}.gain must be in [100, 2000], got {config.gain}")
     for name in ("watchdog_frequency", "stale_timeout", "max_tracking_error", "max_start_distance",
-                 "connect_timeout"):
+                 "connect_timeout", "max_hold", "rest_watchdog_frequency"):
         if not (math.isfinite(getattr(config, name)) and getattr(config, name) > 0):
             raise ConfigError(f"{where}.{name} must be a positive number, got {getattr(config, name)}")
 
@@ -168,6 +197,17 @@ class UrRtdeSystem(LeafSystem):
         self._control = None
         self._receive = None
         self._last_stamp = (-1.0, 0.0)  # (controller timestamp, monotonic time it changed)
+        # The hold (see the module docstring): the lock guards every control call.
+        self._lock = threading.RLock()
+        self._hold_after = 0.5 / config.watchdog_frequency
+        self._hold_thread = None
+        self._hold_stop = threading.Event()
+        self._last_update = time.monotonic()
+        self._q_hold = None  # the last command sent (None: not streaming yet)
+        self._hold_fault = ""
+        self._holding_since = None
+        self._holds = (0, 0.0)  # (holds, total s)
+        self._watchdog = 0.0  # the watchdog frequency set on the robot (0: none yet)
         q0 = np.asarray(q_initial, float).ravel()
         if q0.shape != (N,):
             raise ConfigError(f"model_drivers.{name}: the arm's initial joints must be {N} values")
@@ -223,6 +263,9 @@ class UrRtdeSystem(LeafSystem):
                 self.close()
                 raise DriverError(f"UR at {host}: {what} failed: {reason}")
         log.info("connected to the UR at %s (%g Hz)", host, freq)
+        self._hold_stop.clear()
+        self._hold_thread = threading.Thread(target=self._hold_loop, name=f"{self.name}.hold", daemon=True)
+        self._hold_thread.start()
 
     def read_joints(self) -> np.ndarray:
         """The measured joints now (connects first); for checks outside a simulation."""
@@ -231,6 +274,14 @@ class UrRtdeSystem(LeafSystem):
 
     def close(self) -> None:
         """servoStop + stopScript, then disconnects; safe to call twice."""
+        self._hold_stop.set()
+        thread, self._hold_thread = self._hold_thread, None
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout=1.0)
+        with self._lock:
+            self._close()
+
+    def _close(self) -> None:
         control, self._control = self._control, None
         if control is not None:
             try:
@@ -252,6 +303,44 @@ class UrRtdeSystem(LeafSystem):
                 receive.disconnect()
             except RuntimeError:
                 pass
+
+    # ---- the hold ------------------------------------------------------------------------
+    def _hold_loop(self) -> None:
+        """The background thread: holds the arm while no update comes (module docstring)."""
+        logged_expiry = False
+        while not self._hold_stop.wait(self._period):
+            with self._lock:
+                idle = time.monotonic() - self._last_update
+                if self._control is None or self._q_hold is None or self._hold_fault or idle < self._hold_after:
+                    continue
+                if self._holding_since is None:
+                    self._holding_since = self._last_update
+                    log.info("UR at %s: the diagram paused; holding the arm", self.config.host)
+                if idle > self.config.max_hold:
+                    if not logged_expiry:
+                        log.error("UR at %s: no update for %.1f s (max_hold): the hold ends, the robot's watchdog "
+                                  "stops the script", self.config.host, idle)
+                        logged_expiry = True
+                    continue
+                logged_expiry = False
+                try:
+                    fault = self._robot_fault()
+                    if not fault and not self._control.servoJ(self._q_hold, 0.0, 0.0, self._period,
+                                                              self.config.lookahead_time, self.config.gain):
+                        fault = "servoJ refused while holding: " + self._refusal_reason()
+                except RuntimeError as e:
+                    fault = f"lost the connection to the robot while holding ({_one_line(e)})"
+                if fault:
+                    log.error("UR at %s: hold ended: %s", self.config.host, fault)
+                    self._hold_fault = fault
+
+    def _end_hold(self, now: float) -> None:
+        """At an update: closes the hold in progress (if any) into the counts."""
+        if self._holding_since is not None:
+            held = now - self._holding_since
+            self._holds = (self._holds[0] + 1, self._holds[1] + held)
+            log.info("UR at %s: resumed after a %.2f s hold", self.config.host, held)
+            self._holding_since = None
 
     # ---- state helpers -------------------------------------------------------------------
     def _get(self, context) -> _ArmState:
@@ -312,7 +401,31 @@ class UrRtdeSystem(LeafSystem):
         return EventStatus.Succeeded()
 
     def _update(self, context, state):
+        with self._lock:
+            try:
+                return self._locked_update(context, state)
+            finally:
+                self._last_update = time.monotonic()
+
+    def _watchdog_for(self, q: np.ndarray, s: _ArmState) -> str:
+        """Sets the robot's watchdog for command q: relaxed while the command is at rest
+        (below REST_SPEED from the last one sent), strict otherwise and before streaming
+        starts. A fault or ''."""
+        rest = s.status.commands_sent > 0 and float(np.abs(q - s.q_sent).max()) <= REST_SPEED * self._period
+        want = self.config.rest_watchdog_frequency if rest else self.config.watchdog_frequency
+        if want == self._watchdog:
+            return ""
+        if not self._control.setWatchdog(want):
+            return "setWatchdog refused: " + self._refusal_reason()
+        log.info("UR at %s: watchdog %g Hz (%s)", self.config.host, want, "command at rest" if rest else "moving")
+        self._watchdog = want
+        return ""
+
+    def _locked_update(self, context, state):
+        self._end_hold(time.monotonic())
         s = self._get(context)
+        if self._holds[0] != s.status.holds:
+            s = dc.replace(s, status=dc.replace(s.status, holds=self._holds[0], held_s=self._holds[1]))
         if s.status.halted:
             if self.raise_on_halt:
                 raise DriverError(f"UR at {self.config.host}: halted: {s.status.error}")
@@ -322,27 +435,29 @@ class UrRtdeSystem(LeafSystem):
                                                              error="the driver is not connected")))
             return EventStatus.Succeeded()
         try:
-            fault = self._robot_fault()
-            if not fault and s.status.commands_sent == 0 and not self._control.setWatchdog(
-                    self.config.watchdog_frequency):  # armed when streaming starts
-                fault = "setWatchdog refused: " + self._refusal_reason()
+            fault = self._hold_fault or self._robot_fault()
             if not fault:
                 s = self._read(s)
                 q = np.asarray(self.get_input_port(0).Eval(context), float).ravel()
                 fault = self.check_command(q, s.q_sent, s.v_sent, s.q, self._period)
                 if fault:
                     fault = "refused: " + fault
-                elif self._control.servoJ(q.tolist(), 0.0, 0.0, self._period, self.config.lookahead_time,
-                                          self.config.gain):
-                    v = (q - s.q_sent) / self._period
-                    s = dc.replace(s, q_sent=q, v_sent=v, status=dc.replace(
-                        s.status, robot_time=float(self._receive.getTimestamp()),
-                        commands_sent=s.status.commands_sent + 1))
                 else:
-                    fault = "servoJ refused: " + self._refusal_reason()
+                    fault = self._watchdog_for(q, s)  # armed when streaming starts, strict while moving
+                if not fault:
+                    if self._control.servoJ(q.tolist(), 0.0, 0.0, self._period, self.config.lookahead_time,
+                                            self.config.gain):
+                        v = (q - s.q_sent) / self._period
+                        self._q_hold = q.tolist()
+                        s = dc.replace(s, q_sent=q, v_sent=v, status=dc.replace(
+                            s.status, robot_time=float(self._receive.getTimestamp()),
+                            commands_sent=s.status.commands_sent + 1))
+                    else:
+                        fault = "servoJ refused: " + self._refusal_reason()
         except RuntimeError as e:  # ur_rtde raises on a connection it cannot recover
             fault = f"lost the connection to the robot ({_one_line(e)})"
         if fault:
+            self._q_hold = None  # nothing more is sent, held or not
             if fault.startswith("refused"):  # the robot is fine: stop it ourselves
                 self._halt()
             # otherwise it has stopped already (safety stop, script stopped) or cannot be

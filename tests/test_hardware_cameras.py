@@ -87,3 +87,50 @@ def test_live_cameras_name_the_hardware_extra_when_their_library_is_missing(conf
     with pytest.raises(ConfigError, match=rf"model_drivers.cam_x .* needs the Python module '{module}': "
                                           r"install the hardware extra \(pip install 'soma_drake\[hardware\]'\)"):
         camera.connect()
+
+
+def test_play_by_pose_serves_the_frame_recorded_nearest_the_camera_pose_in_capture_order(tmp_path):
+    from pydrake.math import RigidTransform, RotationMatrix
+    from pydrake.systems.sensors import CameraConfig
+
+    A = RigidTransform(RotationMatrix.MakeXRotation(np.pi), [0.4, 0.0, 0.3])
+    B = RigidTransform(RotationMatrix.MakeXRotation(np.pi), [0.5, 0.1, 0.25])
+    recorded = frames([3.0, 7.0, 9.0])  # recorded times that a closed loop will not repeat
+    for f, X in zip(recorded, (A, B, A)):  # the same view taken twice: first and last
+        f["X_TC"] = X.GetAsMatrix4()
+    folder = write_replay_folder(tmp_path / "cam", recorded, width=W, height=H)
+    camera = make_camera_system(ReplayCamera(folder=str(folder), fps=50.0, play="pose"), "cam",
+                                CameraConfig(width=W, height=H, rgb=True, depth=True))
+    simulator = Simulator(camera)
+    context = simulator.get_mutable_context()
+    pose = camera.GetInputPort("X_WC")
+    served = []
+    # at A (2 mm off), at B, away from both, at A again
+    for X, t in ((A @ RigidTransform([0.002, 0.0, 0.0]), 0.1), (B, 0.2), (RigidTransform([0.0, 0.0, 1.0]), 0.3),
+                 (A, 0.4)):
+        pose.FixValue(context, X)
+        if t == 0.1:
+            simulator.Initialize()
+        simulator.AdvanceTo(t)
+        status = camera.status(context)
+        served.append((status.frame_index, float(camera.GetOutputPort("depth_image").Eval(context).data.max())))
+        if status.frame_index < 0:
+            assert "no recorded frame within 0.01 m / 0.05 rad of the camera pose" in status.error
+    assert served == [(0, pytest.approx(0.30)), (1, pytest.approx(0.31)), (-1, 0.0), (2, pytest.approx(0.32))]
+
+
+def test_play_by_pose_needs_recorded_poses_and_a_known_mode(tmp_path):
+    from pydrake.systems.sensors import CameraConfig
+
+    folder = write_replay_folder(tmp_path / "cam", frames([0.0]), width=W, height=H)  # no X_TC
+    config = CameraConfig(width=W, height=H, rgb=True, depth=True)
+    camera = make_camera_system(ReplayCamera(folder=str(folder), play="pose"), "cam", config)
+    with pytest.raises(ConfigError, match=r"model_drivers.cam: play: pose needs every frame's camera pose, but "
+                                          r"frames\[0\] .* has no X_TC"):
+        camera.connect()
+    with pytest.raises(ConfigError, match=r"model_drivers.cam.play must be one of time, pose, got 'order'"):
+        make_camera_system(ReplayCamera(folder=str(folder), play="order"), "cam", config)
+    with pytest.raises(ConfigError, match=r"model_drivers.cam: play: pose needs the camera's pose: add cameras.cam"):
+        make_camera_system(ReplayCamera(folder=str(folder), play="pose"), "cam")
+    with pytest.raises(ConfigError, match=r"model_drivers.cam.angle_tolerance must be a positive number"):
+        make_camera_system(ReplayCamera(folder=str(folder), play="pose", angle_tolerance=-1.0), "cam", config)

@@ -201,3 +201,30 @@ def test_the_trial_is_verified_and_bad_motions_are_refused_before_anything_moves
     fast = go_home_motion(q0, q0 + np.array([0.5, 0, 0, 0, 0, 0]), opening=0.085, min_duration=0.2)
     with pytest.raises(PlanningError, match=r"command joint 1 moves at .* above its limit 1\.000"):
         verify_motions(scenario, [fast], config)
+
+
+def test_the_label_image_masks_the_robot_as_the_simulated_camera_does(recording):
+    """cam_wrist.label_image of the hardware station, rendered from the display plant at the
+    measured joints (here the driver's initial ones), shows the robot on the same pixels as the
+    simulated station's camera with the arm at the same joints."""
+    from soma_drake.perception.camera import robot_pixels
+    from soma_drake.station.hardware.hardware_station import display_plant, robot_body_labels
+    from soma_drake.station.sim_station import station_plant
+
+    text = ("{gripper: 1dof, model_drivers: {ur5e: !UrRtdeDriver {host: 127.0.0.1}, "
+            f"cam_wrist: !ReplayCamera {{folder: '{recording}'}}}}}}")
+    scenario = load_scenario(HARDWARE, "replay", scenario_text=text)
+    station = make_station(scenario)  # connects nothing
+    labels = station.GetOutputPort("cam_wrist.label_image").Eval(station.CreateDefaultContext())
+    mask = robot_pixels(np.array(labels.data)[:, :, 0], robot_body_labels(display_plant(station)), 0)
+    sim = load_scenario(None, "default", "{gripper: 1dof}")
+    sim_station = make_station(sim)
+    context = sim_station.CreateDefaultContext()
+    plant = station_plant(sim_station)
+    arm, gripper = plant.GetModelInstanceByName("ur5e"), plant.GetModelInstanceByName("gripper")
+    plant.SetPositions(plant.GetMyMutableContextFromRoot(context), arm, scenario.arm_initial_q())
+    sim_labels = np.array(sim_station.GetOutputPort("cam_wrist.label_image").Eval(context).data)[:, :, 0]
+    sim_mask = robot_pixels(sim_labels, [int(b) for m in (arm, gripper) for b in plant.GetBodyIndices(m)], 0)
+    print(f"robot pixels: hardware {mask.mean():.4f}, simulated {sim_mask.mean():.4f}")
+    assert 0.01 < mask.mean() < 0.5  # the fingers are in view
+    assert (mask & sim_mask).sum() / (mask | sim_mask).sum() > 0.99

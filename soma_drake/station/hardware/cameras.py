@@ -133,7 +133,7 @@ class CameraSystem(LeafSystem):
         frame = self._get(context)
         try:
             fetched = self._fetch(context, t, frame.status)
-            error = ""
+            error = frame.status.error  # what the frame on the outputs came with, until the next
         except DriverError as e:
             fetched, error = None, str(e)
         s = frame.status

@@ -17,7 +17,8 @@ wrist camera's images from its driver (a RealSense, or a `!ReplayCamera` playing
 frames), the robot's pixels masked with the hardware station's `cam_wrist.label_image`
 (rendered from the measured joints). On hardware only depth perception exists (ground
 truth would read the plant's block poses: a ConfigError), the planner gets no
-`body_poses` (an empty list: it reads none in depth mode), the simulator runs at real
+`body_poses` (an empty list: it reads none in depth mode), its controller status passes
+an `ArrivalGate` (a motion is done when the robot has arrived), the simulator runs at real
 time and a `RealtimeGuard` cuts the planner's pauses out of the pacing (the arm driver
 holds the arm through them), and the report has what a hardware run can know: the
 planner's states, build checks and captures, the motions played, no plant block errors
@@ -210,7 +211,18 @@ def make_closed_loop(scenario, perception: str = "ground_truth", *, meshcat=None
         builder.Connect(poses.get_output_port(), planner.GetInputPort("body_poses"))
     else:
         builder.Connect(station.GetOutputPort("body_poses"), planner.GetInputPort("body_poses"))
-    builder.Connect(controller.GetOutputPort("status"), planner.GetInputPort("controller_status"))
+    if hardware:  # the planner's "done": the robot has arrived, not only the last command sent
+        from soma_drake.station.hardware.arrival import ArrivalGate
+
+        gate = builder.AddNamedSystem("arrival_gate", ArrivalGate())
+        arm = scenario.arm
+        builder.Connect(controller.GetOutputPort("status"), gate.GetInputPort("controller_status"))
+        builder.Connect(controller.GetOutputPort(f"{arm}.position"), gate.GetInputPort("commanded"))
+        builder.Connect(station.GetOutputPort(f"{arm}.position_measured"), gate.GetInputPort("measured"))
+        builder.Connect(station.GetOutputPort(f"{arm}.velocity_estimated"), gate.GetInputPort("velocity"))
+        builder.Connect(gate.GetOutputPort("status"), planner.GetInputPort("controller_status"))
+    else:
+        builder.Connect(controller.GetOutputPort("status"), planner.GetInputPort("controller_status"))
     builder.Connect(planner.GetOutputPort("motions"), controller.GetInputPort("motions"))
     if percept is not None:
         builder.Connect(planner.GetOutputPort("capture"), percept.GetInputPort("capture"))

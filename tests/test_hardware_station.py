@@ -228,3 +228,23 @@ def test_the_label_image_masks_the_robot_as_the_simulated_camera_does(recording)
     print(f"robot pixels: hardware {mask.mean():.4f}, simulated {sim_mask.mean():.4f}")
     assert 0.01 < mask.mean() < 0.5  # the fingers are in view
     assert (mask & sim_mask).sum() / (mask | sim_mask).sum() > 0.99
+
+
+def test_the_closed_loop_builds_on_the_hardware_station_with_depth_only(recording):
+    """The one closed-loop builder on a hardware scenario (nothing connects while building):
+    the same named systems, perception fed by the station's wrist camera and label render,
+    no plant poses, real time; ground truth (the plant's block poses) is a clear ConfigError."""
+    from soma_drake.closed_loop import first_planned_motions, make_closed_loop
+
+    scenario = hardware_scenario(fresh_host(), fresh_host(), recording)
+    loop = make_closed_loop(scenario, "depth")
+    assert loop.hardware and loop.simulator.get_target_realtime_rate() == 1.0
+    for name in ("station", "controller", "planner", "perception", "arrival_gate", "no_body_poses"):
+        assert loop.diagram.GetSubsystemByName(name).get_name() == name
+    motions = first_planned_motions(loop.planner)  # the planner's first update, run on its own
+    assert motions[0].label == "survey overview"
+    q0 = motions[0].q.value(motions[0].q.start_time()).ravel()
+    assert np.allclose(q0, scenario.arm_initial_q())
+    with pytest.raises(ConfigError, match="closed loop on hardware: perception ground_truth reads the blocks' "
+                                          "poses from the simulated plant"):
+        make_closed_loop(scenario, "ground_truth")

@@ -210,6 +210,10 @@ def main(argv: list[str] | None = None) -> int:
     # The command reports every error itself in one line; the drivers' log lines are for --verbose.
     logging.basicConfig(level=logging.INFO if args.verbose else logging.CRITICAL,
                         format="%(name)s: %(levelname)s: %(message)s")
+    if not args.verbose:  # importing pydrake sets its "drake" logger to INFO (its collision checker's lines)
+        import pydrake.common  # noqa: F401
+
+        logging.getLogger("drake").setLevel(logging.WARNING)
     return run_guarded(PROG, lambda: run(args))
 
 

@@ -182,8 +182,11 @@ def _play(scenario, station, q_measured, motions, total: float) -> int:
     builder.AddNamedSystem("station", station)
     controller = builder.AddNamedSystem("controller", make_motion_controller(scenario.with_arm_initial_q(q_measured)))
     connect_to_station(builder, controller, station)
+    from soma_drake.station.hardware.realtime import realtime_monitor
+
     simulator = Simulator(builder.Build())
     simulator.set_target_realtime_rate(1.0)
+    realtime_monitor(simulator)  # a pause (a loaded machine) is cut out of the pacing, not sprinted through
     controller.enqueue(simulator.get_context(), motions)
     context = station.GetMyContextFromRoot(simulator.get_context())
     start = time.monotonic()

@@ -30,8 +30,8 @@ class UrRtdeDriver:
     pendant shows it). The robot's RTDE watchdog stops the control script when no
     command arrives for 1/watchdog_frequency s; the driver halts when no new robot
     data arrives for `stale_timeout` s. The closed loop plans and perceives inside updates
-    that pause the diagram for up to seconds, while the arm is commanded at rest: while the
-    commanded speed is below 0.01 rad/s the driver relaxes the watchdog to
+    that pause the diagram for up to seconds, while the arm is commanded at rest: once the
+    commanded speed has been below 0.01 rad/s for 0.05 s the driver relaxes the watchdog to
     `rest_watchdog_frequency` (and restores `watchdog_frequency` before the next moving
     command), and after half a watchdog period without an update a background thread
     streams servoJ at the last command sent (the arm stands at the commanded position), for

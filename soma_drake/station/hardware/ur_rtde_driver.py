@@ -19,8 +19,8 @@ Holding while the diagram is paused: the closed loop plans and perceives inside 
 updates that block the whole diagram for up to seconds of wall time, so this update is
 not called and the servoJ stream stops -- the robot's RTDE watchdog would stop the
 script. Two things keep it running. (1) The closed loop pauses while the arm is
-commanded at rest: while the commanded speed is below `REST_SPEED` the driver sets the
-robot's watchdog to `rest_watchdog_frequency` (a hung process still stops the script,
+commanded at rest: once the commanded speed has been below `REST_SPEED` for `REST_AFTER`
+s the driver sets the robot's watchdog to `rest_watchdog_frequency` (a hung process still stops the script,
 later), and sets `watchdog_frequency` again before it sends the next command that moves.
 This needs no thread, so it also covers the calls that hold Python's GIL (a VTK render
 of the label image holds it for ~0.06 s, its first for ~0.16 s). (2) After half a
@@ -62,10 +62,12 @@ N = 6
 RECEIVE_VARIABLES = ["timestamp", "actual_q", "actual_qd", "target_moment", "robot_mode", "safety_mode",
                      "safety_status_bits", "runtime_state", "robot_status_bits"]
 _PROTECTIVE_BIT, _ESTOP_BITS = 1 << 2, (1 << 5) | (1 << 6) | (1 << 7)
-#: The commanded joint speed below which the command is at rest (the watchdog relaxed), rad/s:
-#: a rest-to-rest trajectory passes below it in its last milliseconds, so the watchdog is
-#: relaxed by the time the controller reports the motion done and the planner starts work.
+#: The commanded joint speed below which the command is at rest, rad/s, and how long it must
+#: stay there before the watchdog is relaxed, s (not at the start of a motion, which begins
+#: below that speed: each change of the watchdog is a blocking round trip to the robot). In the
+#: closed loop the planner waits for the arm to arrive (station.hardware.arrival), longer than this.
 REST_SPEED = 0.01
+REST_AFTER = 0.05
 _PLAYING = 2
 
 
@@ -208,6 +210,7 @@ class UrRtdeSystem(LeafSystem):
         self._holding_since = None
         self._holds = (0, 0.0)  # (holds, total s)
         self._watchdog = 0.0  # the watchdog frequency set on the robot (0: none yet)
+        self._still = 0  # updates in a row whose command was at rest
         q0 = np.asarray(q_initial, float).ravel()
         if q0.shape != (N,):
             raise ConfigError(f"model_drivers.{name}: the arm's initial joints must be {N} values")
@@ -408,10 +411,12 @@ class UrRtdeSystem(LeafSystem):
                 self._last_update = time.monotonic()
 
     def _watchdog_for(self, q: np.ndarray, s: _ArmState) -> str:
-        """Sets the robot's watchdog for command q: relaxed while the command is at rest
-        (below REST_SPEED from the last one sent), strict otherwise and before streaming
-        starts. A fault or ''."""
-        rest = s.status.commands_sent > 0 and float(np.abs(q - s.q_sent).max()) <= REST_SPEED * self._period
+        """Sets the robot's watchdog for command q: relaxed once the command has been at rest
+        (below REST_SPEED from the last one sent) for REST_AFTER s, strict as soon as it is
+        not, and before streaming starts. A fault or ''."""
+        still = s.status.commands_sent > 0 and float(np.abs(q - s.q_sent).max()) <= REST_SPEED * self._period
+        self._still = self._still + 1 if still else 0
+        rest = self._still * self._period >= REST_AFTER
         want = self.config.rest_watchdog_frequency if rest else self.config.watchdog_frequency
         if want == self._watchdog:
             return ""

@@ -320,11 +320,12 @@ def run_closed_loop(scenario, out: Path, *, perception: str = "ground_truth", st
         while root.get_time() < max_time:
             simulator.AdvanceTo(root.get_time() + step)
             st = loop.status(root)
-            if st.finished and loop.controller.status(root).done:
+            played = loop.controller.status(root)  # every motion handed over played (the last: home)
+            if st.finished and played.done and (played.error or played.index >= loop.planner_state(root).emitted - 1):
                 finished_at = root.get_time()
                 break
         if finished_at is not None:
-            simulator.AdvanceTo(root.get_time() + (0.1 if loop.hardware else SETTLE_TIME))
+            simulator.AdvanceTo(root.get_time() + SETTLE_TIME)  # the blocks settle; the real arm arrives
     except DriverError as e:
         if not loop.hardware:
             raise
@@ -447,4 +448,5 @@ def _hardware_report(loop, root, out, info, records, split, ps, guard, halted, *
     return SimRun(report, write_outputs(out, report, title=title))
 
 
-__all__ = ["CLOSED_LOOP_MODES", "ClosedLoop", "first_planned_motions", "make_closed_loop", "make_planner", "run_closed_loop"]
+__all__ = ["CLOSED_LOOP_MODES", "ClosedLoop", "first_planned_motions", "make_closed_loop", "make_planner",
+           "run_closed_loop"]

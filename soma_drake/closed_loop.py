@@ -100,7 +100,7 @@ def _robot_plant(station, hardware: bool):
     return station_plant(station)
 
 
-def _check_mode(scenario, perception: str) -> bool:
+def check_closed_loop_mode(scenario, perception: str) -> bool:
     """ConfigError for a perception mode the loop cannot run; True on hardware."""
     from soma_drake.station.hardware import is_hardware_scenario
 
@@ -178,7 +178,7 @@ def make_closed_loop(scenario, perception: str = "ground_truth", *, meshcat=None
     from soma_drake.station.sim_station import make_simulator, make_station
     from soma_drake.systems.controller import connect_to_station, make_motion_controller
 
-    hardware = _check_mode(scenario, perception)
+    hardware = check_closed_loop_mode(scenario, perception)
     depth = perception != "ground_truth"
     if not depth:
         scenario = dc.replace(scenario, cameras={})  # nothing renders
@@ -448,5 +448,5 @@ def _hardware_report(loop, root, out, info, records, split, ps, guard, halted, *
     return SimRun(report, write_outputs(out, report, title=title))
 
 
-__all__ = ["CLOSED_LOOP_MODES", "ClosedLoop", "first_planned_motions", "make_closed_loop", "make_planner",
-           "run_closed_loop"]
+__all__ = ["CLOSED_LOOP_MODES", "ClosedLoop", "check_closed_loop_mode", "first_planned_motions", "make_closed_loop",
+           "make_planner", "run_closed_loop"]

@@ -75,9 +75,9 @@ def run(args) -> int:
                           f"simulated scenarios run in the simulation")
     closed = args.plan == "closed_loop"
     if closed:
-        from soma_drake.closed_loop import _check_mode
+        from soma_drake.closed_loop import check_closed_loop_mode
 
-        _check_mode(scenario, args.perception)
+        check_closed_loop_mode(scenario, args.perception)
         if "cam_wrist" not in scenario.model_drivers:
             raise ConfigError(f"{args.scenario}:{args.scenario_name}: the closed loop needs a camera driver for "
                               f"the wrist camera (model_drivers.cam_wrist: !RealSenseCamera or !ReplayCamera)")

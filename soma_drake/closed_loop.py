@@ -90,6 +90,22 @@ def _camera_offset(station, plant, hardware: bool):
     return X_WG.inverse() @ station.GetOutputPort("cam_wrist.X_WC").Eval(context)
 
 
+def _wrist_intrinsics(scenario, station, hardware: bool):
+    """What perception takes the wrist camera's images through: on hardware the driver's own
+    (a RealSense's calibration, a replay folder's recorded ones) once it has connected, else
+    the scenario's camera as rendered (`station.wrist_capture.wrist_intrinsics`)."""
+    from soma_drake.station.wrist_capture import wrist_intrinsics
+
+    if hardware:
+        from soma_drake.station.hardware.hardware_station import station_drivers
+
+        driver = station_drivers(station).get("cam_wrist")
+        intr = driver.intrinsics() if driver is not None and hasattr(driver, "intrinsics") else None
+        if intr is not None:
+            return intr
+    return wrist_intrinsics(scenario)
+
+
 def _robot_plant(station, hardware: bool):
     if hardware:
         from soma_drake.station.hardware.hardware_station import display_plant
@@ -191,13 +207,12 @@ def make_closed_loop(scenario, perception: str = "ground_truth", *, meshcat=None
     percept = detection_log = recorder = None
     if depth:
         from soma_drake.perception.target_shape import TargetDetectorConfig
-        from soma_drake.station.wrist_capture import wrist_intrinsics
         from soma_drake.systems.triggered_perception import TriggeredPerception
 
         robot = [plant.GetModelInstanceByName(n) for n in (scenario.arm, "gripper")]
         labels = sorted(int(b) for m in robot for b in plant.GetBodyIndices(m))
         percept = builder.AddNamedSystem("perception", TriggeredPerception(
-            wrist_intrinsics(scenario), pieces=scenario.piece_set(), use_color=perception == "rgb+depth",
+            _wrist_intrinsics(scenario, station, hardware), pieces=scenario.piece_set(), use_color=perception == "rgb+depth",
             robot_labels=labels, target_config=TargetDetectorConfig(unit=scenario.unit)))
         for port in ("depth_image", "rgb_image", "label_image", "X_WC"):
             name = f"cam_wrist.{port}"

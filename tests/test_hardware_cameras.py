@@ -134,3 +134,36 @@ def test_play_by_pose_needs_recorded_poses_and_a_known_mode(tmp_path):
         make_camera_system(ReplayCamera(folder=str(folder), play="pose"), "cam")
     with pytest.raises(ConfigError, match=r"model_drivers.cam.angle_tolerance must be a positive number"):
         make_camera_system(ReplayCamera(folder=str(folder), play="pose", angle_tolerance=-1.0), "cam", config)
+
+
+def test_recorded_intrinsics_are_what_perception_uses_and_must_match_the_camera_config(tmp_path):
+    """A replay folder's recorded intrinsics (a RealSense's calibration likewise, read when it
+    connects) are the camera's for perception; the scenario's CameraConfig, through which the
+    hardware station renders the robot mask, must agree within a pixel, else one ConfigError
+    naming what to set."""
+    from pydrake.systems.sensors import CameraConfig
+
+    from soma_drake.perception.camera import CameraIntrinsics
+    from soma_drake.station.hardware.cameras import check_device_intrinsics
+
+    config = CameraConfig(width=W, height=H, rgb=True, depth=True, focal=CameraConfig.FocalLength(x=6.0, y=6.0),
+                          center_x=3.6, center_y=2.4)
+    matching = CameraIntrinsics(W, H, 6.2, 6.0, 3.5, 2.5)
+    folder = write_replay_folder(tmp_path / "ok", frames([0.0]), width=W, height=H, intrinsics=matching)
+    camera = make_camera_system(ReplayCamera(folder=str(folder)), "cam", config)
+    assert camera.intrinsics() is None  # not connected: nothing read yet
+    camera.connect()
+    assert camera.intrinsics() == matching
+    other = write_replay_folder(tmp_path / "other", frames([0.0]), width=W, height=H,
+                                intrinsics=CameraIntrinsics(W, H, 9.0, 9.0, 3.5, 2.5))
+    with pytest.raises(ConfigError, match=r"cameras.cam: the frames in .* were taken 8x6, fx 9.00, fy 9.00, cx 3.50, "
+                                          r"cy 2.50; the scenario says 8x6, fx 6.00, .*: set its width, height, focal"):
+        make_camera_system(ReplayCamera(folder=str(other)), "cam", config).connect()
+    assert check_device_intrinsics("cam", (W, H, 6.0, 6.0, 3.6, 2.4), config).fx == 6.0
+    with pytest.raises(ConfigError, match=r"cameras.cam: the device is calibrated 16x12"):
+        check_device_intrinsics("cam", (16, 12, 6.0, 6.0, 3.6, 2.4), config)
+    bad = tmp_path / "bad"
+    write_replay_folder(bad, frames([0.0]), width=W, height=H, intrinsics=matching)
+    (bad / "index.yaml").write_text((bad / "index.yaml").read_text().replace("fx: 6.2", "fx: -1"))
+    with pytest.raises(ConfigError, match=r"intrinsics need positive numbers fx, fy, cx and cy"):
+        make_camera_system(ReplayCamera(folder=str(bad)), "cam", config).connect()

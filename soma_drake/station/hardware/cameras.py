@@ -182,6 +182,10 @@ def read_replay_index(folder: str | Path, where: str) -> dict:
     for key in ("width", "height"):
         if not isinstance(index.get(key), int) or index[key] < 1:
             raise ConfigError(f"{where}: {index_path} needs a positive integer {key!r}")
+    k = index.get("intrinsics")
+    if k is not None and not (isinstance(k, dict) and all(
+            isinstance(k.get(n), (int, float)) and math.isfinite(k[n]) and k[n] > 0 for n in ("fx", "fy", "cx", "cy"))):
+        raise ConfigError(f"{where}: {index_path} intrinsics need positive numbers fx, fy, cx and cy")
     last = -math.inf
     for i, f in enumerate(index["frames"]):
         if not isinstance(f, dict) or not isinstance(f.get("t"), (int, float)) or not math.isfinite(f["t"]):
@@ -211,6 +215,7 @@ class ReplayCameraSystem(CameraSystem):
 
     def __init__(self, config: ReplayCamera, name: str, camera_config=None):
         self.where = f"model_drivers.{name}"
+        self._camera_config = camera_config
         self.folder = Path(config.folder)
         self.loop, self.fps = config.loop, config.fps
         self.play = config.play
@@ -235,6 +240,10 @@ class ReplayCameraSystem(CameraSystem):
         if hasattr(self, "width") and (index["width"], index["height"]) != (self.width, self.height):
             raise ConfigError(f"{self.where}: the frames in {str(self.folder)!r} are {index['width']}x"
                               f"{index['height']}, the camera is {self.width}x{self.height}")
+        k = index.get("intrinsics")
+        if k and self._camera_config is not None:
+            check_device_intrinsics(self.name, (index["width"], index["height"], k["fx"], k["fy"], k["cx"], k["cy"]),
+                                    self._camera_config, f"the frames in {str(self.folder)!r} were taken")
         self.index = index
         self._times = np.array([f["t"] for f in index["frames"]])
         self.duration = index["frames"][-1]["t"] + 1.0 / self.fps
@@ -313,7 +322,7 @@ class ReplayCameraSystem(CameraSystem):
         """The recorded intrinsics as a perception CameraIntrinsics (None if not recorded)."""
         from soma_drake.perception.camera import CameraIntrinsics
 
-        k = self.index.get("intrinsics")
+        k = self.index.get("intrinsics") if self.index is not None else None
         if not k:
             return None
         return CameraIntrinsics(self.width, self.height, float(k["fx"]), float(k["fy"]), float(k["cx"]),
@@ -354,11 +363,18 @@ def write_replay_folder(folder: str | Path, frames: Sequence[dict], *, width: in
 class RealSenseSystem(CameraSystem):
     """An Intel RealSense through pyrealsense2: depth aligned to colour, polled without blocking."""
 
-    def __init__(self, config: RealSenseCamera, name: str):
+    def __init__(self, config: RealSenseCamera, name: str, camera_config=None):
         self.config = config
+        self._camera_config = camera_config
         self._pipeline = self._align = None
         self._depth_scale = 0.001
+        self._intrinsics = None
         super().__init__(name, config.width, config.height, 1.0 / config.fps, config.max_frame_age, True, True)
+
+    def intrinsics(self):
+        """The device's calibrated colour intrinsics (depth is aligned to colour), read when
+        it connects (None before): what perception uses on this camera."""
+        return self._intrinsics
 
     def connect(self) -> None:
         if self._pipeline is not None:
@@ -377,6 +393,9 @@ class RealSenseSystem(CameraSystem):
                               f"({' '.join(str(e).split())})") from None
         self._depth_scale = profile.get_device().first_depth_sensor().get_depth_scale()
         self._pipeline, self._align = pipeline, rs.align(rs.stream.color)
+        k = profile.get_stream(rs.stream.color).as_video_stream_profile().get_intrinsics()
+        self._intrinsics = check_device_intrinsics(self.name, (k.width, k.height, k.fx, k.fy, k.ppx, k.ppy),
+                                                   self._camera_config)
 
     def close(self) -> None:
         pipeline, self._pipeline = self._pipeline, None
@@ -457,6 +476,33 @@ class GPhoto2System(CameraSystem):
         return rgb, None, t - max(0.0, (time.monotonic() - self._t0) - t_wall), -1
 
 
+#: px, largest difference between a device's calibrated intrinsics and the scenario's
+#: CameraConfig of it (the hardware station renders the robot mask through the config).
+INTRINSICS_TOLERANCE = 1.0
+
+
+def check_device_intrinsics(name: str, device: tuple, camera_config=None, source: str = "the device is calibrated"):
+    """CameraIntrinsics of a device's (width, height, fx, fy, cx, cy); ConfigError naming
+    the config fields when the scenario's CameraConfig of the camera says otherwise by more
+    than INTRINSICS_TOLERANCE px (its robot mask would not fall on the robot)."""
+    from soma_drake.perception.camera import CameraIntrinsics
+
+    w, h, fx, fy, cx, cy = device
+    intr = CameraIntrinsics(int(w), int(h), float(fx), float(fy), float(cx), float(cy))
+    if camera_config is not None:
+        _, depth = camera_config.MakeCameras()
+        k = depth.core().intrinsics()
+        said = (k.width(), k.height(), k.focal_x(), k.focal_y(), k.center_x(), k.center_y())
+        if (said[0], said[1]) != (intr.width, intr.height) or max(
+                abs(a - b) for a, b in zip(said[2:], (intr.fx, intr.fy, intr.cx, intr.cy))) > INTRINSICS_TOLERANCE:
+            raise ConfigError(
+                f"cameras.{name}: {source} {intr.width}x{intr.height}, fx {intr.fx:.2f}, fy "
+                f"{intr.fy:.2f}, cx {intr.cx:.2f}, cy {intr.cy:.2f}; the scenario says {said[0]}x{said[1]}, "
+                f"fx {said[2]:.2f}, fy {said[3]:.2f}, cx {said[4]:.2f}, cy {said[5]:.2f}: set its width, height, "
+                f"focal {{x, y}}, center_x and center_y to match")
+    return intr
+
+
 def make_camera_system(config, name: str, camera_config=None) -> CameraSystem:
     """The camera driver system for a camera driver config (and the scenario's
     CameraConfig of that camera, whose size a replay folder must match)."""
@@ -477,7 +523,7 @@ def make_camera_system(config, name: str, camera_config=None) -> CameraSystem:
                               f"the scenario")
         system = ReplayCameraSystem(config, name, camera_config)
     elif isinstance(config, RealSenseCamera):
-        system = RealSenseSystem(config, name)
+        system = RealSenseSystem(config, name, camera_config)
     elif isinstance(config, GPhoto2Camera):
         width, height = (camera_config.width, camera_config.height) if camera_config else (1920, 1440)
         system = GPhoto2System(config, name, width, height)
@@ -490,4 +536,5 @@ def make_camera_system(config, name: str, camera_config=None) -> CameraSystem:
 
 
 __all__ = ["CameraSystem", "ReplayCameraSystem", "RealSenseSystem", "GPhoto2System", "make_camera_system",
-           "read_replay_index", "write_replay_folder", "require_fresh_frame", "INDEX_FILE", "PLAY_MODES"]
+           "read_replay_index", "write_replay_folder", "require_fresh_frame", "check_device_intrinsics", "INDEX_FILE",
+           "INTRINSICS_TOLERANCE", "PLAY_MODES"]

@@ -523,7 +523,7 @@ class PlannerSystem(LeafSystem):
         from soma_drake.perception.views import overview_pose
 
         w = time.perf_counter()
-        vias = [None, self.mm.q_home]
+        vias = [None] + [self.mm.q_home] * any(np.abs(np.asarray(q) - self.mm.q_home).max() > 1e-9 for q in goals)
         try:
             vias.append(survey_joints(self.mm, RigidTransform(overview_pose()), self._X_GC, self.mm.q_home))
         except PlanningError:
@@ -652,10 +652,7 @@ class PlannerSystem(LeafSystem):
         """Back to the initial joints, where the moves' transits are made from (a transit
         straight from a camera pose can fold the wrist into the forearm); it plays while the
         plan is made."""
-        w = time.perf_counter()
-        motion = self.mm.joint_move(self.mm.q_home, s.end, kind="survey", label="survey done")
-        return self._hand_over(dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w), [motion],
-                               self._scene(context, s), t)
+        return self._route(s, [self.mm.q_home], "survey done", t, self._scene(context, s))
 
     def _resurveyed(self, context, s: _State, t: float, det: Detections) -> _State:
         """The fresh survey of a depth recovery is in: the loose blocks where they lie now

@@ -4,8 +4,6 @@ line and exit code 2."""
 
 from __future__ import annotations
 
-import itertools
-import os
 import subprocess
 import sys
 
@@ -14,6 +12,7 @@ import pytest
 
 pytest.importorskip("rtde_control")
 
+from emulators import fresh_host  # noqa: E402
 from emulators.fake_robotiq import FakeRobotiq  # noqa: E402
 from emulators.fake_ur import FakeUr  # noqa: E402
 from soma_drake.station.hardware.cameras import write_replay_folder  # noqa: E402
@@ -21,11 +20,6 @@ from soma_drake.station.scenario import load_scenario  # noqa: E402
 
 HARDWARE = "diagrams/hardware.yaml"
 Q_START = np.array(load_scenario(HARDWARE, "replay").arm_initial_q())
-_hosts = itertools.count(20 + (os.getpid() * 17) % 100)
-
-
-def fresh_host() -> str:
-    return f"127.0.0.{next(_hosts) % 230 + 20}"
 
 
 @pytest.fixture(scope="module")

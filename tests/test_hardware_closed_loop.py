@@ -11,9 +11,7 @@ the robot masked by the station's label render. Every wait is bounded."""
 
 from __future__ import annotations
 
-import itertools
 import json
-import os
 import subprocess
 import sys
 
@@ -23,6 +21,7 @@ import yaml
 
 pytest.importorskip("rtde_control")
 
+from emulators import fresh_host  # noqa: E402
 from emulators.fake_dynamixel import FakeDynamixel  # noqa: E402
 from emulators.fake_ur import FakeUr  # noqa: E402
 from soma_drake.core.pieces import SOMA  # noqa: E402
@@ -31,11 +30,6 @@ from soma_drake.station.scenario import load_scenario  # noqa: E402
 HARDWARE = "diagrams/hardware.yaml"
 TARGET = "; name: vl\n###\n###\n\n#..\n...\n"  # an L and a V standing on it (tests/test_closed_loop.py)
 Q_START = np.array(load_scenario(HARDWARE, "replay").arm_initial_q())
-_hosts = itertools.count(120 + (os.getpid() * 7) % 100)
-
-
-def fresh_host() -> str:
-    return f"127.0.0.{next(_hosts) % 230 + 20}"
 
 
 @pytest.fixture(scope="module")

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
-import os
 import time
 
 import numpy as np
@@ -13,6 +11,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
+from emulators import fresh_host
 from emulators.fake_robotiq import FakeRobotiq
 from soma_drake.core.grippers import gripper_config
 from soma_drake.errors import ConfigError, DriverError
@@ -20,11 +19,6 @@ from soma_drake.station.hardware.configs import Robotiq2f85Driver
 from soma_drake.station.hardware.robotiq_driver import RobotiqSystem
 
 GRIPPER = gripper_config("1dof")
-_hosts = itertools.count(20 + (os.getpid() * 7) % 100)
-
-
-def fresh_host() -> str:
-    return f"127.0.0.{next(_hosts) % 230 + 20}"
 
 
 def gripper_loop(host, port, opening_traj, **config):

@@ -5,9 +5,7 @@ the Robotiq URCap emulator closing on an object, and recorded wrist-camera frame
 
 from __future__ import annotations
 
-import itertools
 import math
-import os
 
 import numpy as np
 import pytest
@@ -18,6 +16,7 @@ from pydrake.systems.analysis import Simulator  # noqa: E402
 from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 from pydrake.trajectories import PiecewisePolynomial  # noqa: E402
 
+from emulators import fresh_host  # noqa: E402
 from emulators.fake_robotiq import FakeRobotiq  # noqa: E402
 from emulators.fake_ur import FakeUr  # noqa: E402
 from soma_drake.core.pieces import SOMA  # noqa: E402
@@ -36,11 +35,6 @@ from soma_drake.systems.controller import connect_to_station, go_home_motion, ma
 
 HARDWARE = "diagrams/hardware.yaml"
 BLOCK = ("T", 1, 0.45, 0.05, 0.3)
-_hosts = itertools.count(20 + (os.getpid() * 13) % 100)
-
-
-def fresh_host() -> str:
-    return f"127.0.0.{next(_hosts) % 230 + 20}"
 
 
 @pytest.fixture(scope="module")

@@ -7,8 +7,6 @@ time that streams servoJ through `UrRtdeSystem`, and checks what the robot did.
 
 from __future__ import annotations
 
-import itertools
-import os
 import time
 
 import numpy as np
@@ -21,6 +19,7 @@ from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 from pydrake.systems.primitives import TrajectorySource  # noqa: E402
 from pydrake.trajectories import PiecewisePolynomial  # noqa: E402
 
+from emulators import fresh_host  # noqa: E402
 from emulators.fake_ur import FakeUr  # noqa: E402
 from soma_drake.errors import DriverError  # noqa: E402
 from soma_drake.station.hardware.configs import UrRtdeDriver  # noqa: E402
@@ -28,11 +27,6 @@ from soma_drake.station.hardware.ur_rtde_driver import UrRtdeSystem  # noqa: E40
 
 Q0 = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
 DQ = np.array([0.4, -0.2, 0.2, 0.1, 0.3, -0.3])
-_hosts = itertools.count(20 + os.getpid() % 100)
-
-
-def fresh_host() -> str:
-    return f"127.0.0.{next(_hosts) % 230 + 20}"
 
 
 @pytest.fixture

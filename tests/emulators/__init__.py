@@ -6,3 +6,16 @@ emulator never shares a process with the client under test: the launchers here s
 JSON command a line). Every emulator binds 127.0.0.x only, uses bounded socket
 timeouts and exits by itself when its stdin closes (the test died) or it sat idle.
 """
+
+import itertools as _itertools
+import os as _os
+
+# One counter for the whole pytest process: every emulator gets an address no other
+# emulator of this run has used (a port in TIME_WAIT on one cannot refuse the next),
+# offset by the process id so that two runs on one machine start apart.
+_hosts = _itertools.count(20 + _os.getpid() % 100)
+
+
+def fresh_host() -> str:
+    """A loopback address 127.0.0.20-249 not used before in this process (until it wraps)."""
+    return f"127.0.0.{next(_hosts) % 230 + 20}"

@@ -70,9 +70,10 @@ def build_parser() -> OneLineErrorParser:
                         "the blocks through the wrist camera (with its sensor noise) or the plant, checking "
                         "every placement and recovering; none: plan once from the scenario's layout and play "
                         "it (the open loop)")
-    p.add_argument("--relook", action="store_true",
-                   help="with depth perception: look at each block again from above it before its pickup "
-                        "(a block moved since the survey is re-planned from where it is seen)")
+    p.add_argument("--no-relook", dest="relook", action="store_false",
+                   help="with depth perception: skip the look at each block from above it before its pickup "
+                        "(on by default: a block moved or knocked over since the survey is re-planned from "
+                        "where it is seen, righted first when it lies tilted)")
     p.add_argument("--record_wrist", type=output_dir, default=None, metavar="FOLDER",
                    help="with depth perception: record the wrist camera's frames at every capture into FOLDER, "
                         "a replay folder for `!ReplayCamera {folder: FOLDER, play: pose}` on the hardware station")
@@ -227,10 +228,10 @@ def run_assembly(scenario, out: Path, *, strategy: str = "first", replay: bool =
 
 def _run(args) -> int:
     logging.basicConfig(level=logging.WARNING)
-    if args.relook and args.perception not in ("depth", "rgb+depth"):
+    if not args.relook and args.perception not in ("depth", "rgb+depth"):
         from soma_drake.errors import ConfigError
 
-        raise ConfigError(f"--relook needs --perception depth or rgb+depth, not {args.perception}")
+        raise ConfigError(f"--no-relook needs --perception depth or rgb+depth, not {args.perception}")
     if args.record_wrist is not None and args.perception not in ("depth", "rgb+depth"):
         from soma_drake.errors import ConfigError
 

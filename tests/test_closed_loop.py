@@ -7,10 +7,11 @@ the simulation, the MotionController plays it into the physics station, and the 
 the end is read from the plant, independently of the planner's own checks."""
 
 import json
+import math
 
 import numpy as np
 import pytest
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RotationMatrix
 
 from soma_drake.closed_loop import make_closed_loop, run_closed_loop
 from soma_drake.core.partial_build import check_placement
@@ -152,10 +153,10 @@ def test_blocks_moved_before_their_pickup_and_after_their_placement_are_found_an
 
 def test_relook_without_depth_is_one_line_and_exit_2(vl, tmp_path, capsys):
     _, text = vl
-    assert main(["--scenario_text", text, "--perception", "ground_truth", "--relook", "--out", str(tmp_path / "o"),
+    assert main(["--scenario_text", text, "--perception", "ground_truth", "--no-relook", "--out", str(tmp_path / "o"),
                  "--no-replay"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "--relook needs --perception depth" in err
+    assert err.count("\n") == 1 and "--no-relook needs --perception depth" in err
     assert not (tmp_path / "o").exists()
 
 
@@ -190,6 +191,48 @@ def test_with_relook_a_block_pushed_after_the_survey_is_seen_again_before_its_pi
     assert state.recoveries[0]["detected"].startswith("V 1")  # 12 mm as the camera sees it
     looks = [s.motion.label for s in loop.controller.schedule(root) if s.motion.label.startswith("look ")]
     assert looks == ["look L", "look V"]
+    final = _final(loop, root)
+    place = {m.piece: m.release_X_TB for m in state.made if m.kind == "place"}
+    for p in ("V", "L"):
+        assert check_placement(SOMA[p], place[p], final[p], unit=scenario.unit).ok, p
+
+
+def _lean(plant, root, piece="V"):
+    """Sets the V leaning on the diagonal face of its hull (its plane vertical, 45 deg from
+    lying flat, resting on two cube edges) where it lies, as a knock-over can leave it."""
+    pc = plant.GetMyMutableContextFromRoot(root)
+    body = block_body(plant, plant.GetModelInstanceByName(f"block_{piece}"))
+    X = body.EvalPoseInWorld(pc).GetAsMatrix4()
+    e = np.array([[1.0, 1.0, 0.0], [-1.0, 1.0, 0.0], [0.0, 0.0, math.sqrt(2.0)]]).T / math.sqrt(2.0)
+    w = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]).T  # body (1, 1, 0) down, z along x_W
+    R = w @ e.T
+    unit = 0.025
+    c = (np.array(SOMA[piece].cells, float) + 0.5).mean(axis=0) * unit
+    p = X[:3, 3] + X[:3, :3] @ c - R @ c
+    corners = cell_centres(SOMA[piece], np.eye(4), unit)
+    low = min((R @ (q + np.array(d) * unit / 2))[2] for q in corners
+              for d in [(i, j, k) for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)])
+    p[2] = -low + 0.001
+    plant.SetFreeBodyPose(pc, body, RigidTransform(RotationMatrix(R), p))
+
+
+@pytest.mark.slow
+def test_a_block_found_leaning_before_its_pickup_is_righted_and_built(vl):
+    """Depth: after the survey the V is set leaning on its diagonal (45 deg, no face on the
+    table). The look before its pickup sees it tilted and fits its 6-DoF pose; the loop takes
+    it as it leans, with the 2-DOF fingertips turned by 45 deg, puts it down on a face on a
+    free spot, and builds it from there; read from the plant, both blocks are in place."""
+    scenario, _ = vl
+    loop = make_closed_loop(scenario, "depth")
+    state, (leant_at,), root = _run(loop, [(lambda st, ps, t: len(ps.made) == 1 and ps.current is not None,
+                                            lambda plant, root: _lean(plant, root))], max_time=60.0)
+    assert leant_at is not None and state.mode == "DONE", state.timeline
+    (rec,) = state.recoveries
+    assert rec["detected"] == "V lies tilted where the look before its pickup saw it" and rec["righted"] == ["V"]
+    kinds = [(m.kind, m.piece) for m in state.made]
+    assert kinds == [("place", "L"), ("preposition", "V"), ("place", "V")], kinds
+    righting = state.made[1]
+    assert abs(abs(math.degrees(righting.pickup_tilt - righting.release_tilt)) - 45.0) < 3.0
     final = _final(loop, root)
     place = {m.piece: m.release_X_TB for m in state.made if m.kind == "place"}
     for p in ("V", "L"):

@@ -207,7 +207,9 @@ class Layout:
         return X_TC @ X_CS
 
     def with_block(self, block: BlockPose) -> "Layout":
-        """This layout with `block` replacing the block of the same piece."""
+        """This layout with `block` replacing the block of the same piece (added when it has none)."""
+        if not any(b.piece == block.piece for b in self.blocks):
+            return replace(self, blocks=self.blocks + (block,))
         return replace(self, blocks=tuple(block if b.piece == block.piece else b for b in self.blocks))
 
     def to_json(self) -> dict:

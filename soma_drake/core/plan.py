@@ -22,8 +22,8 @@ from soma_drake.core.solver import Placement
 from soma_drake.errors import PlanningError
 
 #: What a move does: onto a spot of its own before planning, onto the re-grasp spot,
-#: or into the target.
-MOVE_KINDS = ("preposition", "regrasp", "place")
+#: into the target, or (a tilted block, `core.righting.push_over`) push it over.
+MOVE_KINDS = ("preposition", "regrasp", "place", "plow")
 
 
 @dataclass(frozen=True, eq=False)
@@ -33,7 +33,8 @@ class Move:
     The block is held rigidly in the pad frame P = G * Trans(finger_offset, 0, 0) *
     Ry(tilt): X_TB = X_TG * Trans(finger_offset, 0, 0) * Ry(tilt) * X_PB at pickup and
     at release. `kind`: "place" into the target, "regrasp" onto the re-grasp spot (the
-    next move takes it from there), "preposition" onto a spot of its own.
+    next move takes it from there), "preposition" onto a spot of its own; "plow": G goes
+    down at pickup_X_TG with the fingers closed and pushes to release_X_TG (no grasp).
     """
 
     piece: str

@@ -638,6 +638,40 @@ class _Builder:
         return TimedMotion(label=label, kind=kind, move_index=index, q=q_traj, opening=opening, tilt=tilt,
                            phases=tuple(phases), attachments=tuple(attachments), path_length=length)
 
+    def plow_motion(self, index: int, label: str, X_start: RigidTransform, X_end: RigidTransform, z_clear: float,
+                    q_start: np.ndarray, opening0: float, tilt0: float) -> TimedMotion:
+        """The timed motion of a push ("plow", `core.righting.push_over`): the fingers closed
+        and the pads untilted on the way, G goes down vertically at X_start from z_clear,
+        pushes along the straight line to X_end (at the contact speed) and rises to z_clear
+        again; the arm rests at both ends of the push."""
+        g = self.gripper
+        p0, p1 = X_start.translation(), X_end.translation()
+        X_as = RigidTransform(X_start.rotation(), [p0[0], p0[1], z_clear])
+        X_ae = RigidTransform(X_end.rotation(), [p1[0], p1[1], z_clear])
+        q_as, descend = self._first_that_works(label, "above the push", X_as, q_start,
+                                               lambda q: self.line(label, "descend", X_as, X_start, q),
+                                               ("push", X_start))
+        approach = self.transit(label, "approach", q_start, q_as)
+        push = self.line(label, "push", X_start, X_end, descend.q[-1])
+        push.contact = np.zeros(len(push.q))  # in contact all the way: the contact speed
+        n = max(1, int(math.ceil(abs(z_clear - p1[2]) / self.config.cartesian_step)))
+        lift = self.cartesian_run(label, "lift", lambda u: RigidTransform(X_end.rotation(), p1 + (X_ae.translation() - p1) * u),
+                                  n, push.q[-1])
+        pre_close = abs(opening0 - g.min_opening) / g.max_speed
+        pre_tilt = abs(tilt0) / TILT_SPEED if g.can_tilt else 0.0
+        items = [approach, _Stop("wait", 0.0), descend, _Stop("rest", 0.0), push, _Stop("rest", 0.0), lift]
+        for _ in range(2):
+            q_traj, duration, phases, length, _ = self.assemble(label, items, q_start)
+            need = max(pre_close, pre_tilt) - _phase_start(phases, "descend")
+            if need <= 1e-9:
+                break
+            items[1] = _Stop("wait", items[1].duration + need)
+        opening = _ramp([(0.0, opening0), (pre_close, g.min_opening), (max(duration, pre_close), g.min_opening)])
+        tilt = _ramp([(0.0, tilt0), (pre_tilt, 0.0), (max(duration, pre_tilt), 0.0)]) if g.can_tilt else \
+            _ramp([(0.0, 0.0), (duration, 0.0)])
+        return TimedMotion(label=label, kind="plow", move_index=index, q=q_traj, opening=opening, tilt=tilt,
+                           phases=tuple(sorted(phases, key=lambda p: p.t0)), path_length=length)
+
     def _attachments(self, block: str, kf: MoveKeyframes, t0: float, t1: float):
         fo = self.gripper.finger_offset
         return [Attachment(block, kf.piece, t0, t1, X_GB_at_tilt(kf.X_PB, kf.pickup_tilt, fo))]

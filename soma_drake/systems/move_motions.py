@@ -26,6 +26,10 @@ from soma_drake.station.execution import arm_ik, block_names, make_checker, stat
 from soma_drake.systems.controller import go_home_motion
 
 
+#: Where (x = y, m) a block left out of a collision check is put: far from the arm and the table.
+AWAY = 20.0
+
+
 def scene_top(pieces, scene_T: Mapping[str, np.ndarray], unit: float) -> float:
     """The highest point (table z) of the blocks of `scene_T` (piece -> X_TB)."""
     tops = [float((cube_corners(pieces[p], unit) @ X[:3, :3].T + X[:3, 3])[:, 2].max()) for p, X in scene_T.items()]
@@ -77,6 +81,18 @@ class MoveMotions:
         return self.builder.move_motion(index, label, move.kind, kf, np.asarray(end.q, dtype=float), end.opening,
                                         end.tilt, self.names.get(move.piece, f"block_{move.piece}"))
 
+    def plow(self, index: int, move: Move, end: ArmEnd, scene_T: Mapping[str, np.ndarray]) -> TimedMotion:
+        """The timed motion of a "plow" move (`core.righting.push_over`) from `end`: down
+        beside the block at its pickup frame, the push to its release frame, up again; the
+        clear height keeps the fingertips 2 cm above every block of the scene. Not yet
+        verified (verify it over the scene without the pushed block: the push touches it)."""
+        top = scene_top(self.pieces, scene_T, self.unit)
+        z_clear = max(top + self.gripper.pad_height / 2 + 0.02, float(move.pickup_X_TG[2, 3]) + 0.03)
+        label = f"move {index + 1} (plow {move.piece})"
+        return self.builder.plow_motion(index, label, RigidTransform(np.asarray(move.pickup_X_TG, float)),
+                                        RigidTransform(np.asarray(move.release_X_TG, float)), z_clear,
+                                        np.asarray(end.q, dtype=float), end.opening, end.tilt)
+
     def look_joints(self, move: Move, end: ArmEnd, scene_T: Mapping[str, np.ndarray], rise: float = 0.05):
         """Arm joints with G `rise` m above the move's above-pickup pose: the wrist camera,
         aimed under the pads, then looks at the block the move is about to pick."""
@@ -97,11 +113,17 @@ class MoveMotions:
         """The open loop's go-home (transit to the initial joints)."""
         return self.builder.home_motion(np.asarray(end.q, dtype=float), self.q_home, end.opening, end.tilt)
 
-    def verify(self, motions, scene_T: Mapping[str, np.ndarray]):
+    def verify(self, motions, scene_T: Mapping[str, np.ndarray], without=()):
         """Collision-checks `motions` in order from the scene (piece -> X_TB now; blocks not
-        named stay at the scenario's poses); CollisionError (a PlanningError) names the first
-        failure. Returns the report."""
-        return self.checker.verify(list(motions), scene=self._scene_W(scene_T))
+        named stay at the scenario's poses); the pieces `without` are left out (the checker's
+        model has every block: they are moved `AWAY` m off the table). CollisionError (a
+        PlanningError) names the first failure. Returns the report."""
+        scene = dict(scene_T)
+        for p in without:
+            X = np.eye(4)
+            X[:3, 3] = [AWAY, AWAY, 0.0]
+            scene[p] = X
+        return self.checker.verify(list(motions), scene=self._scene_W(scene))
 
     @staticmethod
     def end_of(motion: TimedMotion) -> ArmEnd:

@@ -30,9 +30,10 @@ States (paper §4-§7 as a loop, issue 10):
   PLAN            `core.planner.plan_assembly` on the layout seen
   EXECUTE         move i: looks at the build (every placed block still in place?) and at
                   the block to pick (where the move's pickup expects it, 5 mm / 5 deg?),
-                  else RECOVER (depth with `relook`: first a verified joint move to 5 cm
-                  above the move's above-pickup pose and a fresh wrist view of the block,
-                  whose pose replaces the survey's); times the move from where the arm's schedule ends over the scene
+                  else RECOVER (depth, `relook` on by default: first a verified joint move
+                  to 5 cm above the move's above-pickup pose and a fresh wrist view of the
+                  block, whose pose replaces the survey's; a block seen lying tilted there
+                  is righted first, one not seen at all starts a fresh survey); times the move from where the arm's schedule ends over the scene
                   as it is, verifies it with Drake's collision checker and hands it to the
                   MotionController (`motions` output, a MotionBatch); waits for it to play
   VERIFY          once the move has played (the arm has retreated), looks at the block:
@@ -48,7 +49,11 @@ States (paper §4-§7 as a loop, issue 10):
                   see is recorded as unconfirmed
   RECOVER         depth, a block unlocated: first a fresh survey of the table (a block
                   knocked or dropped out of the build is found where it lies; one found
-                  neither there nor in the build: FAILED, saying so); then re-plans the rest from the partial build (`core.partial_build`): correct
+                  neither there nor in the build: FAILED, saying so); a block lying tilted
+                  (a 6-DoF fit, `perception.tilted_pose`) is righted first (`core.righting`:
+                  picked as it leans with the fingertips turned, put down on a face on a
+                  free spot, 2-DOF gripper; else pressed or pushed over, a "plow" move, and
+                  found by a fresh survey); then re-plans the rest from the partial build (`core.partial_build`): correct
                   pieces kept, the first misplaced one re-placed where it lies after the
                   blocks placed later are taken out onto free spots, the loose ones planned
                   from where they lie now; a block that stays wrong after
@@ -150,6 +155,7 @@ class _State(_Immutable):
     survey_fresh: bool = False
     detections: Detections | None = None  # what the survey saw
     looked: int = -1  # the move (index) whose block was looked at again (relook)
+    at_view: bool = False  # the arm ended the survey at a camera pose (relook: the first look goes from there)
     look_phase: str = ""
     check_phase: str = ""  # depth VERIFY: "", "wait", "still", "wait_again"
     final_phase: str = ""  # depth: the final look at the whole build: "", "still", "wait", "done"
@@ -158,6 +164,7 @@ class _State(_Immutable):
     wrong: tuple = ()  # pieces the last build check saw out of place and could not locate
     located: tuple = ()  # (piece, X_TB): blocks in the build where a wrist view found them (depth),
                          # until a move takes them
+    tilted: tuple = ()  # (piece, X_TB): loose blocks lying tilted (6-DoF fits), to be righted
     layout: Layout | None = None
     homed: bool = False
     timeline: tuple = ()  # (t, state, note)
@@ -189,7 +196,7 @@ class PlannerSystem(LeafSystem):
                  pickup_tolerance: tuple[float, float] = (0.005, math.radians(5.0)),
                  max_recoveries_per_block: int = 2, X_GC: RigidTransform | None = None,
                  detection_timeout: float = 1.0, closeups: bool = True, closeup_height: float = 0.25,
-                 relook: bool = False, target: str = "given", target_centre=None,
+                 relook: bool = True, target: str = "given", target_centre=None,
                  target_bodies: Mapping[str, int] | None = None, target_height: float = 0.30,
                  max_target_views: int = 4,
                  motions: MoveMotions | None = None):
@@ -338,12 +345,12 @@ class PlannerSystem(LeafSystem):
             raise PlanningError(f"controller refused the motions: {st.error}")
         return st.done and st.index >= s.emitted - 1
 
-    def _hand_over(self, s: _State, motions, scene, t: float) -> _State:
-        """Verifies `motions` against the scene and hands them to the controller. The
-        controller takes a batch at its first update after `t`, so batches made in one
-        update (a chain of transitions) go out as one."""
+    def _hand_over(self, s: _State, motions, scene, t: float, without=()) -> _State:
+        """Verifies `motions` against the scene (the pieces `without` left out) and hands
+        them to the controller. The controller takes a batch at its first update after `t`,
+        so batches made in one update (a chain of transitions) go out as one."""
         w = time.perf_counter()
-        report = self.mm.verify(motions, scene)
+        report = self.mm.verify(motions, scene, without=without)
         c = report.min_clearance
         end = self.mm.end_of(motions[-1])
         earlier = s.batch.motions if s.batch_time == t else ()
@@ -373,9 +380,17 @@ class PlannerSystem(LeafSystem):
         if mode == "PLAN":
             w = time.perf_counter()
             from soma_drake.core.planner import plan_assembly
-            plan = plan_assembly(self.target_shape(s), s.layout, self.gripper, strategy=self.strategy)
+            righting, layout = self._righting(s, s.layout)
+            if any(m.kind == "plow" for m in righting):  # planned after the push and a fresh survey
+                s = dc.replace(s, queue=righting, n_planned=len(righting), planning_s=s.planning_s + time.perf_counter() - w,
+                               located=s.located + s.tilted, tilted=())
+                return self._go(s, "EXECUTE", t, f"push {', '.join(m.piece for m in righting if m.kind == 'plow')} "
+                                                 "over first (lying tilted)")
+            plan = plan_assembly(self.target_shape(s), layout, self.gripper, strategy=self.strategy)
             dt = time.perf_counter() - w
-            s = dc.replace(s, plan=plan, queue=plan.moves, n_planned=len(plan.moves), planning_s=s.planning_s + dt)
+            queue = righting + plan.moves
+            s = dc.replace(s, plan=plan, queue=queue, n_planned=len(queue), planning_s=s.planning_s + dt,
+                           located=s.located + s.tilted, tilted=())
             return self._go(s, "EXECUTE", t, f"{len(plan.moves)} moves ({plan.regrasps} re-grasps), "
                                              f"{1e3 * dt:.0f} ms")
         if mode == "EXECUTE":
@@ -638,20 +653,26 @@ class PlannerSystem(LeafSystem):
             return dc.replace(s, survey=rest, survey_phase="move")
         if s.resurvey:
             return self._resurveyed(context, s, t, det)
-        missing = sorted(set(self.pieces.names) - {b.piece for b in det.blocks})
+        tilted = self._tilted_fits(det, set(self.pieces.names) - {b.piece for b in det.blocks})
+        missing = sorted(set(self.pieces.names) - {b.piece for b in det.blocks} - set(tilted))
         if missing:
             raise PlanningError(f"survey: blocks {', '.join(missing)} not detected "
                                 f"({'; '.join(i.message for i in det.issues) or 'no issue reported'})")
         layout = Layout(tuple(b.block_pose() for b in det.blocks), base.target_x, base.target_y, base.target_yaw,
                         base.unit)
-        s = self._survey_done(context, dc.replace(s, layout=layout, survey_phase="done", detections=det), t)
+        s = self._survey_done(context, dc.replace(s, layout=layout, survey_phase="done", detections=det,
+                                                  tilted=tuple(tilted.items())), t)
         n_views = s.capture.serial - int((s.target or {}).get("captures", 0))  # the target's views not counted
         return self._go(s, "PLAN", t, f"{len(layout.blocks)} blocks detected in {n_views} views")
 
     def _survey_done(self, context, s: _State, t: float) -> _State:
         """Back to the initial joints, where the moves' transits are made from (a transit
         straight from a camera pose can fold the wrist into the forearm); it plays while the
-        plan is made."""
+        plan is made. With `relook` the arm stays at the camera pose: the look before the
+        first pickup is a routed joint move from there, and a move made without a look goes
+        home first (`_execute`)."""
+        if self._relook:
+            return dc.replace(s, at_view=True)
         return self._route(s, [self.mm.q_home], "survey done", t, self._scene(context, s))
 
     def _resurveyed(self, context, s: _State, t: float, det: Detections) -> _State:
@@ -664,12 +685,72 @@ class PlannerSystem(LeafSystem):
         seen = {b.piece: b for b in det.blocks
                 if b.piece not in intact and (b.piece in s.wrong or not self._in_build_area(
                     s, b.X_TB(self.pieces, self.unit), margin=0.0))}
+        tilted = self._tilted_fits(det, (set(self.pieces.names) - intact) - set(seen))
         kept = [b for b in (s.layout.blocks if s.layout is not None else ())
-                if b.piece not in seen and b.piece not in s.placed]
+                if b.piece not in seen and b.piece not in s.placed and b.piece not in tilted]
         layout = Layout(tuple(b.block_pose() for b in seen.values()) + tuple(kept), base.target_x, base.target_y,
                         base.target_yaw, base.unit)
-        s = self._survey_done(context, dc.replace(s, layout=layout, survey_phase="done", detections=det), t)
-        return self._go(s, "RECOVER", t, f"fresh survey: {', '.join(sorted(seen)) or 'no'} loose blocks seen")
+        s = self._survey_done(context, dc.replace(s, layout=layout, survey_phase="done", detections=det,
+                                                  tilted=tuple(tilted.items())), t)
+        lying = f"; {', '.join(sorted(tilted))} lying tilted" if tilted else ""
+        return self._go(s, "RECOVER", t, f"fresh survey: {', '.join(sorted(seen)) or 'no'} loose blocks seen{lying}")
+
+    def _flat(self, piece: str, X_TB: np.ndarray) -> bool:
+        """True when a block at X_TB lies flat (`table_pose` takes it)."""
+        try:
+            table_pose(self.pieces[piece], X_TB, self.unit)
+            return True
+        except PlanningError:
+            return False
+
+    def _tilted_fits(self, det: Detections, pieces) -> dict[str, np.ndarray]:
+        """piece -> X_TB of the blocks among `pieces` that `det` saw lying tilted, with a
+        6-DoF fit that settles the piece (`perception.tilted_pose`, status "ok")."""
+        return {f.piece: np.asarray(f.X_TB, float) for f in det.tilted() if f.ok and f.piece in pieces}
+
+    def _righting(self, s: _State, layout: Layout) -> tuple[tuple, Layout]:
+        """The moves that right the blocks of `s.tilted` (`core.righting`: picked as they
+        lean and put down on a face on free spots; where that cannot be (no body axis
+        horizontal, a gripper that cannot tilt), pushed over, a "plow" move) and `layout`
+        with the righted ones where they will lie (a pushed one is for a fresh look).
+        PlanningError when a block can be neither righted nor pushed."""
+        if not s.tilted:
+            return (), layout
+        from soma_drake.core.grasps import MovePlanner, Neighbours
+        from soma_drake.core.layout import DEFAULT_REACH
+        from soma_drake.core.regrasp import find_spots
+        from soma_drake.core.layout import target_footprint
+        from soma_drake.core.righting import press_over, push_over, righting_move
+
+        planner = MovePlanner(self.gripper, unit=self.unit, base=(DEFAULT_REACH.base_x, DEFAULT_REACH.base_y))
+        index = {n: i for i, n in enumerate(self.pieces.names)}
+        extent = self.target_shape(s).extent
+        moves = []
+        for p, X in s.tilted:
+            others = [(index[b.piece], self.pieces[b.piece], b) for b in layout.blocks if b.piece != p]
+            on_table = sum(1 << index[b.piece] for b in layout.blocks if b.piece != p)
+            spot = find_spots(layout, extent, DEFAULT_REACH, 1, self.pieces)
+            try:
+                if not spot:
+                    raise PlanningError(f"{p} lies tilted: no free spot on the table to put it down")
+                m = righting_move(planner, self.pieces[p], X, spot[0], Neighbours(others, self.unit), on_table,
+                                  self.gripper)
+                layout = layout.with_block(m.release_pose)
+            except PlanningError as e:  # no grasp as it leans: pressed or pushed over, then looked at again
+                near = [(self.pieces[b.piece], b.X_TB(self.pieces[b.piece], self.unit))
+                        for b in layout.blocks if b.piece != p]
+                keep_out = [target_footprint(layout, extent, margin=self.unit / 2)]
+                errors = [str(e)]
+                for tip in (press_over, push_over):
+                    try:
+                        m = tip(self.pieces[p], X, self.unit, self.gripper, near, keep_out)
+                        break
+                    except PlanningError as e2:
+                        errors.append(str(e2))
+                else:
+                    raise PlanningError("; ".join(errors)) from None
+            moves.append(m)
+        return tuple(moves), layout
 
     # ---- EXECUTE ------------------------------------------------------------------------
     def _execute(self, context, s: _State, t: float) -> _State:
@@ -691,7 +772,16 @@ class PlannerSystem(LeafSystem):
         bad = self._misplaced(s, scene)
         if bad is not None:  # a look at the build before every move: is everything still in place?
             return self._go(s, "RECOVER", t, f"before move {len(s.made) + 1}: {bad.describe()}", error=bad.describe())
-        if self._relook and s.looked != len(s.made) and not self._in_build_area(s, self._pickup_X_TB(move)):
+        if move.kind == "plow":  # no grasp: the push touches the block, checked over the others
+            if s.at_view:
+                s = self._route(dc.replace(s, at_view=False), [self.mm.q_home], "survey done", t, scene)
+            w = time.perf_counter()
+            motion = self.mm.plow(len(s.made), move, s.end, scene)
+            s = dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w)
+            s = self._hand_over(s, [motion], scene, t, without=(move.piece,))
+            return dc.replace(s, current=move, queue=s.queue[1:], made=s.made + (move,))
+        if self._relook and s.looked != len(s.made) and move.piece not in dict(s.located) \
+                and not self._in_build_area(s, self._pickup_X_TB(move)):
             return self._look(context, s, t, move, scene)
         # Is the block where this move's pickup expects it?
         X_now = scene.get(move.piece)
@@ -702,6 +792,8 @@ class PlannerSystem(LeafSystem):
             if not chk.ok:
                 return self._go(s, "RECOVER", t, f"before move {len(s.made) + 1}: {chk.describe().replace('planned', 'expected')}",
                                 error=chk.describe().replace('planned', 'expected'))
+        if s.at_view:  # from the survey's last camera pose: home first (see _survey_done)
+            s = self._route(dc.replace(s, at_view=False), [self.mm.q_home], "survey done", t, scene)
         w = time.perf_counter()
         index = len(s.made)
         motion = self.mm.move(index, move, s.end, scene)
@@ -727,9 +819,8 @@ class PlannerSystem(LeafSystem):
         if s.look_phase == "":
             w = time.perf_counter()
             q = self.mm.look_joints(move, s.end, scene)
-            motion = self.mm.joint_move(q, s.end, kind="survey", label=f"look {move.piece}")
-            s = dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w, look_phase="still")
-            return self._hand_over(s, [motion], scene, t)
+            s = dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w, look_phase="still", at_view=False)
+            return self._route(s, [q], f"look {move.piece}", t, scene)
         if s.look_phase == "still":
             if not self._controller_idle(context, s):
                 return s
@@ -744,14 +835,29 @@ class PlannerSystem(LeafSystem):
         found = [b for b in det.blocks if b.piece == move.piece]
         s = dc.replace(s, perception_s=s.perception_s + det.time_s, looked=len(s.made), look_phase="")
         if found:
-            s = dc.replace(s, layout=s.layout.with_block(found[0].block_pose()))
-        else:
-            s = dc.replace(s, timeline=s.timeline + ((round(t, 4), "EXECUTE", f"look: {move.piece} not seen; "
-                                                                         "the survey's pose kept"),))
-        return self._execute(context, s, t)
+            b = found[0]
+            held = next((x for x in s.layout.blocks if x.piece == move.piece), None)
+            if b.ambiguous and held is not None and math.hypot(b.x - held.x, b.y - held.y) < self._pickup_tol[0] \
+                    and (held.label == b.label or (b.piece, held.label) in b.alternatives):
+                # A view from above cannot tell the orientation (a block standing on its side);
+                # the pose believed (where a confirmed move put it) is one it allows: kept.
+                return self._execute(context, s, t)
+            s = dc.replace(s, layout=s.layout.with_block(b.block_pose()))
+            return self._execute(context, s, t)
+        tilted = self._tilted_fits(det, {move.piece})
+        if tilted:  # knocked over or leaning: righted, then the rest re-planned
+            err = f"{move.piece} lies tilted where the look before its pickup saw it"
+            s = dc.replace(s, layout=Layout(tuple(b for b in s.layout.blocks if b.piece != move.piece),
+                                            s.layout.target_x, s.layout.target_y, s.layout.target_yaw, s.layout.unit),
+                           tilted=tuple(tilted.items()))
+            return self._go(s, "RECOVER", t, err, error=err)
+        err = f"{move.piece} not seen by the look before its pickup"  # moved away: a fresh survey finds it
+        return self._go(s, "RECOVER", t, err, error=err, wrong=(move.piece,))
 
     def _misplaced(self, s: _State, scene) -> PlacementCheck | None:
         """The first placed block off its planned pose by more than the tolerance, or None."""
+        if not s.placed:
+            return None
         place = planned_placements(s.plan)
         for p in s.placed:
             chk = check_placement(self.pieces[p], place[p].release_X_TB, scene[p], self._centres[p], unit=self.unit,
@@ -774,6 +880,13 @@ class PlannerSystem(LeafSystem):
         move = s.current
         if self.perception == "depth" and move is None:
             return self._final_look(context, s, t)
+        if move.kind == "plow":  # where the block fell is for a fresh survey
+            s = dc.replace(s, current=None, located=tuple((p, X) for p, X in s.located if p != move.piece))
+            if s.plan is None:
+                return self._go(s, "SURVEY_BLOCKS", t, f"{move.piece} pushed over: a fresh survey", survey=None,
+                                survey_phase="")
+            err = f"{move.piece} pushed over: where it lies now is for a fresh survey"
+            return self._go(s, "RECOVER", t, err, error=err, wrong=(move.piece,))
         if self.perception == "depth":
             return self._verify_by_view(context, s, t, move)
         w = time.perf_counter()
@@ -951,7 +1064,7 @@ class PlannerSystem(LeafSystem):
                             survey=None, survey_phase="")
         if self.perception == "depth":
             found = {b.piece for b in s.layout.blocks} if s.layout is not None else set()
-            lost = [p for p in s.wrong if p not in found]
+            lost = [p for p in s.wrong if p not in found and p not in dict(s.tilted)]
             if lost:
                 raise PlanningError(f"recovery: {', '.join(lost)} out of place in the build (wrist view) and not "
                                     "found on the table; depth cannot tell a block inside the build from its "
@@ -968,7 +1081,21 @@ class PlannerSystem(LeafSystem):
         counts[culprit] = counts.get(culprit, 0) + 1
         if counts[culprit] > self._max_recoveries:
             raise PlanningError(f"recovery: {culprit} still wrong after {self._max_recoveries} recoveries ({s.error})")
-        loose = self._loose_layout({p: X for p, X in scene.items() if p not in placed_now}, (), s.layout or plan.layout)
+        if self.perception == "ground_truth":  # the plant's blocks that no longer lie flat
+            s = dc.replace(s, tilted=tuple((p, X) for p, X in scene.items()
+                                           if p not in placed_now and not self._flat(p, X)))
+        tilted = dict(s.tilted)
+        loose = self._loose_layout({p: X for p, X in scene.items() if p not in placed_now and p not in tilted}, (),
+                                   s.layout or plan.layout)
+        righting, loose = self._righting(s, loose)  # tilted blocks: first put down flat
+        if any(m.kind == "plow" for m in righting):  # pushed over first; re-planned after a fresh survey
+            action = f"push {', '.join(m.piece for m in righting if m.kind == 'plow')} over (lying tilted)"
+            info = {"t": round(t, 4), "detected": s.error, "action": action, "replaced": [], "taken_out": [],
+                    "righted": list(tilted), "moves": len(righting), "planning_ms": 1e3 * (time.perf_counter() - w0)}
+            s = dc.replace(s, queue=righting, n_planned=len(s.made) + len(righting), recoveries=s.recoveries + (info,),
+                           attempts=tuple(counts.items()), error="", resurvey=False, wrong=(),
+                           located=s.located + s.tilted, tilted=(), final_phase="")
+            return self._go(s, "EXECUTE", t, action)
         rec = replan_from_partial(plan, placed_now, loose, self._centres, position_tolerance=self._tol[0],
                                   angle_tolerance=self._tol[1])
         dt = time.perf_counter() - w0
@@ -976,13 +1103,17 @@ class PlannerSystem(LeafSystem):
         located = s.located
         if self.perception == "depth":  # blocks still in the build, to be taken out: where they are believed
             located = tuple((p, X) for p, X in s.located if p in placed) + tuple(
-                (p, scene[p]) for p in s.placed if p not in rec.kept)
-        info = {"t": round(t, 4), "detected": s.error, "action": rec.describe(), "replaced": list(rec.replaced),
-                "taken_out": list(rec.taken_out), "moves": len(rec.moves), "planning_ms": 1e3 * dt}
-        s = dc.replace(s, queue=rec.moves, placed=placed, n_planned=len(s.made) + len(rec.moves),
+                (p, scene[p]) for p in s.placed if p not in rec.kept) + s.tilted
+        action = (f"right {', '.join(tilted)} (put down on a face); " if tilted else "") + rec.describe()
+        info = {"t": round(t, 4), "detected": s.error, "action": action, "replaced": list(rec.replaced),
+                "taken_out": list(rec.taken_out), "righted": list(tilted), "moves": len(righting) + len(rec.moves),
+                "planning_ms": 1e3 * dt}
+        queue = righting + rec.moves
+        s = dc.replace(s, queue=queue, placed=placed, n_planned=len(s.made) + len(queue),
                        recoveries=s.recoveries + (info,), attempts=tuple(counts.items()), error="",
-                       planning_s=s.planning_s + dt, resurvey=False, wrong=(), located=located, final_phase="")
-        return self._go(s, "EXECUTE", t, rec.describe())
+                       planning_s=s.planning_s + dt, resurvey=False, wrong=(), located=located, final_phase="",
+                       tilted=())
+        return self._go(s, "EXECUTE", t, action)
 
 
 def _quarter_turns(cells) -> list[list[tuple]]:

@@ -1,13 +1,14 @@
-"""Shared fixtures for the foundation tests: solved library shapes and small piece sets."""
+"""Shared fixtures: solved library shapes, small piece sets, and the V-on-L scene files."""
 
 from __future__ import annotations
 
 import itertools
+import json
 
 import numpy as np
 import pytest
 
-from soma_drake.core.pieces import PieceSet
+from soma_drake.core.pieces import SOMA, PieceSet
 from soma_drake.core.shapes import library_names, library_shape
 from soma_drake.core.solver import solve
 
@@ -33,3 +34,24 @@ def signed_permutations() -> list[np.ndarray]:
             M[range(3), perm] = signs
             out.append(M)
     return out
+
+
+#: The two-block target of the closed-loop and simulation tests: an L and a V standing on it.
+VL_TARGET = "; name: vl\n###\n###\n\n#..\n...\n"
+
+
+def write_vl_files(folder) -> tuple:
+    """Writes the V-on-L scene into `folder`: the piece set (the Soma V and L, their colours)
+    and the target; returns (pieces path, target path)."""
+    pieces = folder / "vl_pieces.json"
+    pieces.write_text(json.dumps({"name": "vl", "pieces": [
+        {"name": n, "cells": [list(c) for c in SOMA[n].cells], "color": list(SOMA[n].color)[:3]} for n in "VL"]}))
+    target = folder / "vl.txt"
+    target.write_text(VL_TARGET)
+    return pieces, target
+
+
+@pytest.fixture(scope="session")
+def vl_files(tmp_path_factory):
+    """(pieces path, target path) of the V-on-L scene, written once per session."""
+    return write_vl_files(tmp_path_factory.mktemp("vl"))

@@ -8,22 +8,13 @@ import pytest
 
 from soma_drake.bench.__main__ import main
 from soma_drake.bench.sim import TrialSpec, run_campaign
-from soma_drake.core.pieces import SOMA
 
-TARGET = "; name: vl\n###\n###\n\n#..\n...\n"  # an L and a V, the V standing on the L
 
 
 @pytest.fixture(scope="module")
-def vl_text(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("vl")
-    pieces = folder / "vl_pieces.json"
-    pieces.write_text(json.dumps({"name": "vl", "pieces": [
-        {"name": n, "cells": [list(c) for c in SOMA[n].cells], "color": list(SOMA[n].color)[:3]}
-        for n in ("V", "L")]}))
-    target = folder / "vl.txt"
-    target.write_text(TARGET)
+def vl_text(vl_files):
+    pieces, target = vl_files
     return "{pieces: %s, target_shape: %s}" % (pieces, target)
-
 
 def _run(argv, capsys):
     try:

@@ -23,21 +23,13 @@ from soma_drake.sim import main
 from soma_drake.station.scenario import load_scenario
 from soma_drake.station.sim_station import station_plant
 
-TARGET = "; name: vl\n###\n###\n\n#..\n...\n"  # an L and a V, the V standing on the L
 
 
 @pytest.fixture(scope="module")
-def vl(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("vl")
-    pieces = folder / "vl_pieces.json"
-    pieces.write_text(json.dumps({"name": "vl", "pieces": [
-        {"name": n, "cells": [list(c) for c in SOMA[n].cells], "color": list(SOMA[n].color)[:3]}
-        for n in ("V", "L")]}))
-    target = folder / "vl.txt"
-    target.write_text(TARGET)
+def vl(vl_files):
+    pieces, target = vl_files
     text = "{pieces: %s, target_shape: %s, random_seed: 3}" % (pieces, target)
     return load_scenario(None, "default", text), text
-
 
 def _final(loop, root):
     plant = station_plant(loop.station)

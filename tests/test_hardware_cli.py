@@ -15,6 +15,7 @@ pytest.importorskip("rtde_control")
 from emulators import fresh_host  # noqa: E402
 from emulators.fake_robotiq import FakeRobotiq  # noqa: E402
 from emulators.fake_ur import FakeUr  # noqa: E402
+from conftest import write_vl_files  # noqa: E402
 from soma_drake.station.hardware.cameras import write_replay_folder  # noqa: E402
 from soma_drake.station.scenario import load_scenario  # noqa: E402
 
@@ -149,18 +150,11 @@ def test_a_two_block_assembly_is_built_through_the_fake_ur_and_servos(folder, tm
     # The whole assembly pipeline on the wire: plan from the scenario's layout, verified
     # trajectories streamed by servoJ to the fake UR, the 2-DOF gripper's servos driven over
     # Dynamixel Protocol 2.0. The emulator's joints must sweep the planned motions' range.
-    import json
-
     from emulators.fake_dynamixel import FakeDynamixel
-    from soma_drake.core.pieces import SOMA
     from soma_drake.core.planner import plan_assembly
     from soma_drake.station.execution import plan_motions
 
-    pieces = tmp_path / "vl_pieces.json"
-    pieces.write_text(json.dumps({"name": "vl", "pieces": [
-        {"name": n, "cells": [list(c) for c in SOMA[n].cells], "color": list(SOMA[n].color)[:3]} for n in "VL"]}))
-    target = tmp_path / "vl.txt"
-    target.write_text("; name: vl\n###\n###\n\n#..\n...\n")  # an L and a V standing on it
+    pieces, target = write_vl_files(tmp_path)
     scene = (f"gripper: 2dof, pieces: {pieces}, target_shape: {target}, blocks: [], random_seed: 3, "
              "random_blocks: {region: [0.20, 0.70, -0.40, 0.40]}")
     scenario = load_scenario(HARDWARE, "replay", "{" + scene + "}")

@@ -24,11 +24,10 @@ pytest.importorskip("rtde_control")
 from emulators import fresh_host  # noqa: E402
 from emulators.fake_dynamixel import FakeDynamixel  # noqa: E402
 from emulators.fake_ur import FakeUr  # noqa: E402
-from soma_drake.core.pieces import SOMA  # noqa: E402
+from conftest import write_vl_files  # noqa: E402
 from soma_drake.station.scenario import load_scenario  # noqa: E402
 
 HARDWARE = "diagrams/hardware.yaml"
-TARGET = "; name: vl\n###\n###\n\n#..\n...\n"  # an L and a V standing on it (tests/test_closed_loop.py)
 Q_START = np.array(load_scenario(HARDWARE, "replay").arm_initial_q())
 
 
@@ -36,11 +35,7 @@ Q_START = np.array(load_scenario(HARDWARE, "replay").arm_initial_q())
 def vl(tmp_path_factory):
     """The V-on-L scene (piece set and target files) and its simulated closed loop's recording."""
     folder = tmp_path_factory.mktemp("vl")
-    pieces = folder / "vl_pieces.json"
-    pieces.write_text(json.dumps({"name": "vl", "pieces": [
-        {"name": n, "cells": [list(c) for c in SOMA[n].cells], "color": list(SOMA[n].color)[:3]} for n in "VL"]}))
-    target = folder / "vl.txt"
-    target.write_text(TARGET)
+    pieces, target = write_vl_files(folder)
     scene = f"pieces: {pieces}, target_shape: {target}, random_seed: 3"
     recording = folder / "recording"
     result = subprocess.run([sys.executable, "-m", "soma_drake.sim", "--scenario_text", "{" + scene + "}",

@@ -4,31 +4,22 @@ The inputs are fixed values (the station's own body poses, an idle controller), 
 real: the planner, the Toppra timing and Drake's collision checker run inside its update."""
 
 import dataclasses as dc
-import json
 
 import numpy as np
 import pytest
 from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 
-from soma_drake.core.pieces import SOMA
 from soma_drake.station.scenario import load_scenario
 from soma_drake.station.sim_station import make_station, station_plant
 from soma_drake.systems.controller import MotionBatch, _idle_status
 from soma_drake.systems.planner_system import MoveCommand, PlannerStatus, PlannerSystem, block_body_indices
 
-TARGET = "; name: vl\n###\n###\n\n#..\n...\n"
 
 
 @pytest.fixture(scope="module")
-def vl(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("vl")
-    pieces = folder / "vl_pieces.json"
-    pieces.write_text(json.dumps({"name": "vl", "pieces": [
-        {"name": n, "cells": [list(c) for c in SOMA[n].cells], "color": list(SOMA[n].color)[:3]}
-        for n in ("V", "L")]}))
-    target = folder / "vl.txt"
-    target.write_text(TARGET)
+def vl(vl_files):
+    pieces, target = vl_files
     scenario = load_scenario(None, "default", "{pieces: %s, target_shape: %s, random_seed: 3}" % (pieces, target))
     scenario = dc.replace(scenario, cameras={}).validate()
     station = make_station(scenario)

@@ -7,7 +7,6 @@ grippers) are `python -m soma_drake.bench sim`.
 """
 
 import dataclasses as dc
-import json
 import subprocess
 import sys
 
@@ -19,7 +18,6 @@ from soma_drake.core.poses import cell_centres
 from soma_drake.sim import main, run_assembly
 from soma_drake.station.scenario import load_scenario
 
-TARGET = "; name: vl\n###\n###\n\n#..\n...\n"  # an L and a V, the V standing on the L
 
 
 def _exit_code(argv) -> int:
@@ -30,14 +28,8 @@ def _exit_code(argv) -> int:
 
 
 @pytest.fixture(scope="module")
-def two_block_scenario(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("vl")
-    pieces = folder / "vl_pieces.json"
-    pieces.write_text(json.dumps({"name": "vl", "pieces": [
-        {"name": n, "cells": [list(c) for c in SOMA[n].cells], "color": list(SOMA[n].color)[:3]}
-        for n in ("V", "L")]}))
-    target = folder / "vl.txt"
-    target.write_text(TARGET)
+def two_block_scenario(vl_files):
+    pieces, target = vl_files
     text = "{pieces: %s, target_shape: %s, random_seed: 3}" % (pieces, target)
     scenario = load_scenario(None, "default", text)
     return dc.replace(scenario, cameras={}).validate(), text

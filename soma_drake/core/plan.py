@@ -21,9 +21,10 @@ from soma_drake.core.shapes import Shape
 from soma_drake.core.solver import Placement
 from soma_drake.errors import PlanningError
 
-#: What a move does: onto a spot of its own before planning, onto the re-grasp spot,
-#: into the target, or (a tilted block, `core.righting.push_over`) push it over.
-MOVE_KINDS = ("preposition", "regrasp", "place", "plow")
+#: What a plan's move does: onto a spot of its own before planning, onto the re-grasp
+#: spot, or into the target. (The closed loop also makes "plow" moves that tip a tilted
+#: block over, `core.righting`; a plan never holds them.)
+MOVE_KINDS = ("preposition", "regrasp", "place")
 
 
 @dataclass(frozen=True, eq=False)

@@ -186,6 +186,18 @@ def plan_regrasp(planner: MovePlanner, piece: Piece, source: BlockPose, target: 
     return Regrasp(spot, options, lb)
 
 
+def put_down_targets(piece: Piece, spot: Spot, unit: float) -> list[list[tuple[Spot, Target]]]:
+    """The release targets of `piece` put down on `spot` in a stable, not upright
+    orientation: per yaw (the spot's, then turned by 45 deg either way: the spot keeps room
+    for any yaw), (the spot at that yaw, the target) for each stable class."""
+    out = []
+    for yaw in (spot.yaw, spot.yaw + math.pi / 4, spot.yaw - math.pi / 4):
+        at = Spot(spot.x, spot.y, yaw)
+        out.append([(at, at.target(piece, cls[0], unit)) for cls in piece.stable_classes()
+                    if not is_upright(piece, cls[0])])
+    return out
+
+
 def plan_preposition(planner: MovePlanner, piece: Piece, source: BlockPose, spot: Spot,
                      neighbours: Neighbours, on_table: int) -> tuple[Candidate, BlockPose]:
     """The cheapest move of a flagged block onto `spot` in a stable, not upright
@@ -196,12 +208,8 @@ def plan_preposition(planner: MovePlanner, piece: Piece, source: BlockPose, spot
     (`GripperConfig.lateral_wrist_ok`), and turning the spot turns the headings a
     put-down can use."""
     best = None
-    for yaw in (spot.yaw, spot.yaw + math.pi / 4, spot.yaw - math.pi / 4):
-        at = Spot(spot.x, spot.y, yaw)
-        for cls in piece.stable_classes():
-            if is_upright(piece, cls[0]):
-                continue
-            mid = at.target(piece, cls[0], planner.unit)
+    for yaws in put_down_targets(piece, spot, planner.unit):
+        for at, mid in yaws:
             for c in planner.grasps(piece, source, mid, neighbours):
                 if c.free(0, on_table):
                     if best is None or c.cost < best[0].cost:

@@ -21,12 +21,12 @@ import numpy as np
 
 from soma_drake.core.grasps import MovePlanner, Neighbours
 from soma_drake.core.grippers import GripperConfig
-from soma_drake.core.layout import DEFAULT_REACH, BlockPose, ReachArea, is_upright, polygon_distance
+from soma_drake.core.layout import DEFAULT_REACH, BlockPose, ReachArea, polygon_distance
 from soma_drake.core.partial_build import table_pose
 from soma_drake.core.pieces import Piece
 from soma_drake.core.plan import Move
 from soma_drake.core.poses import placement_pose
-from soma_drake.core.regrasp import Spot
+from soma_drake.core.regrasp import Spot, put_down_targets
 from soma_drake.core.rotations import ROTATIONS
 from soma_drake.errors import PlanningError
 
@@ -161,31 +161,27 @@ def righting_move(planner: MovePlanner, piece: Piece, X_TB: np.ndarray, spot: Sp
                             "with its fingertips turned")
     X_TB = np.asarray(X_TB, float)
     best = None
+    targets = [t for yaws in put_down_targets(piece, spot, planner.unit) for t in yaws]
     for src, theta, a, _ in options:
-        for yaw in (spot.yaw, spot.yaw + math.pi / 4, spot.yaw - math.pi / 4):
-            at = Spot(spot.x, spot.y, yaw)
-            for cls in piece.stable_classes():
-                if is_upright(piece, cls[0]):
+        for at, target in targets:
+            for c in planner.grasps(piece, src, target, neighbours):
+                if not c.free(0, on_table):
                     continue
-                target = at.target(piece, cls[0], planner.unit)
-                for c in planner.grasps(piece, src, target, neighbours):
-                    if not c.free(0, on_table):
-                        continue
-                    gr = c.grasp()
-                    y_G = np.asarray(gr.pickup_X_TG, float)[:3, 1]
-                    align = float(a @ y_G)
-                    if abs(align) < math.cos(MAX_GRASP_MISALIGN):
-                        continue
-                    tilt = float(gr.pickup_tilt) + math.copysign(theta, align)
-                    if abs(tilt) > gripper.tilt_limit + 1e-9:
-                        continue
-                    if not _clears_gripper(piece, X_TB, _pickup_frame(X_TB, gr.X_PB, tilt, gripper), gripper,
-                                           float(gr.opening), tilt, planner.unit):
-                        continue
-                    cost = c.cost + abs(theta)  # the smaller turn in hand first
-                    if best is None or cost < best[0]:
-                        best = (cost, c, gr, tilt, at, src)
-                    break
+                gr = c.grasp()
+                y_G = np.asarray(gr.pickup_X_TG, float)[:3, 1]
+                align = float(a @ y_G)
+                if abs(align) < math.cos(MAX_GRASP_MISALIGN):
+                    continue
+                tilt = float(gr.pickup_tilt) + math.copysign(theta, align)
+                if abs(tilt) > gripper.tilt_limit + 1e-9:
+                    continue
+                if not _clears_gripper(piece, X_TB, _pickup_frame(X_TB, gr.X_PB, tilt, gripper), gripper,
+                                       float(gr.opening), tilt, planner.unit):
+                    continue
+                cost = c.cost + abs(theta)  # the smaller turn in hand first
+                if best is None or cost < best[0]:
+                    best = (cost, c, gr, tilt, at, src)
+                break
     if best is None:
         raise PlanningError(f"block {piece.name} lies tilted: no grasp closes along its horizontal axis within the "
                             f"fingertips' tilt limit ({math.degrees(gripper.tilt_limit):.0f} deg) onto a free spot")
@@ -218,6 +214,18 @@ def _corners_T(piece: Piece, X_TB: np.ndarray, unit: float) -> np.ndarray:
 
 def _cross2(a, b) -> float:
     return float(a[0] * b[1] - a[1] * b[0])
+
+
+def _plow(piece: Piece, yaw: float, p0, p1, centre, X_TB: np.ndarray, gripper: GripperConfig) -> Move:
+    """The "plow" Move: G vertical at `yaw`, from p0 (pickup_X_TG) to p1 (release_X_TG),
+    fingers closed; its pickup pose only records where the block's centre was."""
+    R = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1.0]])
+    X0, X1 = np.eye(4), np.eye(4)
+    X0[:3, :3] = X1[:3, :3] = R
+    X0[:3, 3], X1[:3, 3] = p0, p1
+    pose = BlockPose(piece.name, 0, float(centre[0]), float(centre[1]), 0.0)
+    return Move(piece.name, "plow", X0, 0.0, X1, 0.0, 0.0, gripper.min_opening, 0.0, np.eye(4), pose, 0,
+                np.asarray(X_TB, float), (), None)
 
 
 def _hull(points: np.ndarray) -> np.ndarray:
@@ -319,14 +327,7 @@ def press_over(piece: Piece, X_TB: np.ndarray, unit: float, gripper: GripperConf
         z_end = max(PRESS_FLOOR + gripper.pad_height / 2, z_palm - h0 + 0.002 - 0.5 * (z_touch - PRESS_FLOOR))
         if z_end >= z_start - 0.005:
             continue
-        R = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1.0]])
-        X0, X1 = np.eye(4), np.eye(4)
-        X0[:3, :3] = X1[:3, :3] = R
-        X0[:3, 3] = [p[0], p[1], z_start]
-        X1[:3, 3] = [p[0], p[1], z_end]
-        pose = BlockPose(piece.name, 0, float(c2[0]), float(c2[1]), 0.0)
-        return Move(piece.name, "plow", X0, 0.0, X1, 0.0, 0.0, gripper.min_opening, 0.0, np.eye(4), pose, 0, X,
-                    (), None)
+        return _plow(piece, yaw, [p[0], p[1], z_start], [p[0], p[1], z_end], c2, X, gripper)
     raise PlanningError(f"press {piece.name} over: no overhanging point with a free landing to press it down at")
 
 
@@ -383,15 +384,7 @@ def push_over(piece: Piece, X_TB: np.ndarray, unit: float, gripper: GripperConfi
             continue
         if not all(reach.x_min <= x <= reach.x_max and reach.y_min <= y <= reach.y_max for x, y in corners):
             continue
-        yaw = a - math.pi / 2  # y_G along d
-        R = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1.0]])
-        X0, X1 = np.eye(4), np.eye(4)
-        X0[:3, :3] = X1[:3, :3] = R
-        X0[:3, 3] = [start[0], start[1], h]
-        X1[:3, 3] = [end[0], end[1], h]
-        pose = BlockPose(piece.name, 0, float(c[0]), float(c[1]), 0.0)
-        return Move(piece.name, "plow", X0, 0.0, X1, 0.0, 0.0, gripper.min_opening, 0.0, np.eye(4), pose, 0,
-                    np.asarray(X_TB, float), (), None)
+        return _plow(piece, a - math.pi / 2, [start[0], start[1], h], [end[0], end[1], h], c, X_TB, gripper)  # y_G along d
     raise PlanningError(f"push {piece.name} over: no free direction to push it in (other blocks, the build area "
                         "or the edge of the reach in every one)")
 

@@ -142,7 +142,8 @@ def _clears_gripper(piece: Piece, X_TB: np.ndarray, X_TG: np.ndarray, gripper: G
     w2, h2 = gripper.finger_width / 2, gripper.pad_height / 2
     corners = np.array([[gripper.finger_offset + sx * w2, 0.0, sz * h2] for sx in (-1, 1) for sz in (-1, 1)])
     R = np.asarray(X_TG, float)[:3, :3] @ _ry(tilt)
-    z = (corners - [gripper.finger_offset, 0, 0]) @ R.T + np.asarray(X_TG, float)[:3, :3] @ [gripper.finger_offset, 0, 0]
+    pivot = np.array([gripper.finger_offset, 0.0, 0.0])
+    z = (corners - pivot) @ R.T + np.asarray(X_TG, float)[:3, :3] @ pivot
     return bool((z[:, 2] + X_TG[2, 3]).min() >= cl)
 
 
@@ -265,9 +266,10 @@ def press_over(piece: Piece, X_TB: np.ndarray, unit: float, gripper: GripperConf
     its support (the hull of its points on the table) and press it to `PRESS_FLOOR` above
     the table, so that it turns about the support's edge onto a face (a block resting on a
     corner of its hull slides when pushed sideways, it does not tip). The point: of those
-    overhanging by 8 mm or more, the one whose press turns the block most whose landing (the block's size past the support edge) keeps
-    `PUSH_CLEARANCE` from the `others`, the `keep_out` polygons and the reach's edge; the
-    wrist yaw: the one that keeps the palm highest over the block. PlanningError when none."""
+    overhanging by 8 mm or more, the one whose press turns the block most, among those
+    whose landing (the block's size past the support edge) keeps `PUSH_CLEARANCE` from the
+    `others`, the `keep_out` polygons and the reach's edge; the wrist yaw: the one that
+    keeps the palm highest over the block. PlanningError when none."""
     X = np.asarray(X_TB, float)
     P = _corners_T(piece, X, unit)
     support = _hull(P[P[:, 2] < P[:, 2].min() + 0.002][:, :2])
@@ -384,7 +386,8 @@ def push_over(piece: Piece, X_TB: np.ndarray, unit: float, gripper: GripperConfi
             continue
         if not all(reach.x_min <= x <= reach.x_max and reach.y_min <= y <= reach.y_max for x, y in corners):
             continue
-        return _plow(piece, a - math.pi / 2, [start[0], start[1], h], [end[0], end[1], h], c, X_TB, gripper)  # y_G along d
+        yaw = a - math.pi / 2  # y_G along d
+        return _plow(piece, yaw, [start[0], start[1], h], [end[0], end[1], h], c, X_TB, gripper)
     raise PlanningError(f"push {piece.name} over: no free direction to push it in (other blocks, the build area "
                         "or the edge of the reach in every one)")
 

@@ -655,8 +655,8 @@ class _Builder:
         push = self.line(label, "push", X_start, X_end, descend.q[-1])
         push.contact = np.zeros(len(push.q))  # in contact all the way: the contact speed
         n = max(1, int(math.ceil(abs(z_clear - p1[2]) / self.config.cartesian_step)))
-        lift = self.cartesian_run(label, "lift", lambda u: RigidTransform(X_end.rotation(), p1 + (X_ae.translation() - p1) * u),
-                                  n, push.q[-1])
+        up = X_ae.translation() - p1
+        lift = self.cartesian_run(label, "lift", lambda u: RigidTransform(X_end.rotation(), p1 + up * u), n, push.q[-1])
         pre_close = abs(opening0 - g.min_opening) / g.max_speed
         pre_tilt = abs(tilt0) / TILT_SPEED if g.can_tilt else 0.0
         items = [approach, _Stop("wait", 0.0), descend, _Stop("rest", 0.0), push, _Stop("rest", 0.0), lift]

@@ -26,15 +26,17 @@ States (paper §4-§7 as a loop, issue 10):
                   overview pose and then above each block seen (survey_blocks' sequence)
                   with verified joint moves, triggers a capture at each (`capture` output,
                   read by `TriggeredPerception`), fuses the close-ups' `detections`, and
-                  goes back to the initial joints
+                  goes back to the initial joints (with `relook`: stays, see EXECUTE); a
+                  block seen lying tilted (6-DoF fit) is righted before the plan
   PLAN            `core.planner.plan_assembly` on the layout seen
   EXECUTE         move i: looks at the build (every placed block still in place?) and at
                   the block to pick (where the move's pickup expects it, 5 mm / 5 deg?),
                   else RECOVER (depth, `relook` on by default: first a verified joint move
                   to 5 cm above the move's above-pickup pose and a fresh wrist view of the
                   block, whose pose replaces the survey's; a block seen lying tilted there
-                  is righted first, one not seen at all starts a fresh survey); times the move from where the arm's schedule ends over the scene
-                  as it is, verifies it with Drake's collision checker and hands it to the
+                  is righted first, one not seen at all starts a fresh survey); times the
+                  move from where the arm's schedule ends over the scene as it is,
+                  verifies it with Drake's collision checker and hands it to the
                   MotionController (`motions` output, a MotionBatch); waits for it to play
   VERIFY          once the move has played (the arm has retreated), looks at the block:
                   within 2 mm / 2 deg of the pose the move put it in (up to the piece's
@@ -53,11 +55,11 @@ States (paper §4-§7 as a loop, issue 10):
                   (a 6-DoF fit, `perception.tilted_pose`) is righted first (`core.righting`:
                   picked as it leans with the fingertips turned, put down on a face on a
                   free spot, 2-DOF gripper; else pressed or pushed over, a "plow" move, and
-                  found by a fresh survey); then re-plans the rest from the partial build (`core.partial_build`): correct
-                  pieces kept, the first misplaced one re-placed where it lies after the
-                  blocks placed later are taken out onto free spots, the loose ones planned
-                  from where they lie now; a block that stays wrong after
-                  `max_recoveries_per_block` recoveries fails the run
+                  found by a fresh survey); then re-plans the rest from the partial build
+                  (`core.partial_build`): correct pieces kept, the first misplaced one
+                  re-placed where it lies after the blocks placed later are taken out onto
+                  free spots, the loose ones planned from where they lie now; a block that
+                  stays wrong after `max_recoveries_per_block` recoveries fails the run
   DONE / FAILED   the arm goes home; `status` says why a run failed
 
 Transitions that need no wait run on within one update (PLAN right after the survey, the
@@ -382,8 +384,8 @@ class PlannerSystem(LeafSystem):
             from soma_drake.core.planner import plan_assembly
             righting, layout = self._righting(s, s.layout)
             if any(m.kind == "plow" for m in righting):  # planned after the push and a fresh survey
-                s = dc.replace(s, queue=righting, n_planned=len(righting), planning_s=s.planning_s + time.perf_counter() - w,
-                               located=s.located + s.tilted, tilted=())
+                s = dc.replace(s, queue=righting, n_planned=len(righting), located=s.located + s.tilted, tilted=(),
+                               planning_s=s.planning_s + time.perf_counter() - w)
                 return self._go(s, "EXECUTE", t, f"push {', '.join(m.piece for m in righting if m.kind == 'plow')} "
                                                  "over first (lying tilted)")
             plan = plan_assembly(self.target_shape(s), layout, self.gripper, strategy=self.strategy)
@@ -717,9 +719,8 @@ class PlannerSystem(LeafSystem):
         if not s.tilted:
             return (), layout
         from soma_drake.core.grasps import MovePlanner, Neighbours
-        from soma_drake.core.layout import DEFAULT_REACH
+        from soma_drake.core.layout import DEFAULT_REACH, target_footprint
         from soma_drake.core.regrasp import find_spots
-        from soma_drake.core.layout import target_footprint
         from soma_drake.core.righting import press_over, push_over, righting_move
 
         planner = MovePlanner(self.gripper, unit=self.unit, base=(DEFAULT_REACH.base_x, DEFAULT_REACH.base_y))

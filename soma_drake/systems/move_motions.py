@@ -12,6 +12,7 @@ joint-space minimum-jerk moves (`systems.controller.go_home_motion`), verified t
 from __future__ import annotations
 
 import dataclasses as dc
+import math
 from typing import Mapping
 
 import numpy as np
@@ -25,6 +26,13 @@ from soma_drake.motion.timed_motion import TimedMotion
 from soma_drake.station.execution import arm_ik, block_names, make_checker, station_arm
 from soma_drake.systems.controller import go_home_motion
 
+
+#: A look before a pickup sees the block at least this angle (rad) from straight down, and
+#: at most LOOK_OFF_AXIS off the camera's axis; views steeper than MAX_LOOK_ANGLE hide the
+#: table beside the block (the planner then looks from a close-up pose instead).
+LOOK_ANGLE = math.radians(15.0)
+LOOK_OFF_AXIS = math.radians(16.0)
+MAX_LOOK_ANGLE = math.radians(20.0)
 
 #: Where (x = y, m) a block left out of a collision check is put: far from the arm and the table.
 AWAY = 20.0
@@ -93,15 +101,40 @@ class MoveMotions:
                                         RigidTransform(np.asarray(move.release_X_TG, float)), z_clear,
                                         np.asarray(end.q, dtype=float), end.opening, end.tilt)
 
-    def look_joints(self, move: Move, end: ArmEnd, scene_T: Mapping[str, np.ndarray], rise: float = 0.05):
-        """Arm joints with G `rise` m above the move's above-pickup pose: the wrist camera,
-        aimed under the pads, then looks at the block the move is about to pick."""
+    def look_joints(self, move: Move, end: ArmEnd, scene_T: Mapping[str, np.ndarray], X_GC: RigidTransform,
+                    height: float):
+        """Arm joints for a look at the block the move is about to pick: G vertical with the
+        pickup's yaw (the move then starts right above its block), placed so that the wrist
+        camera (X_GC; its optical axis leans in G) is `height` m above the table and sees the
+        block's centre nearly from above, leaning the way its axis leans (`LOOK_ANGLE`, or
+        more to keep it within `LOOK_OFF_AXIS` of the axis), or higher where G would be below
+        the move's clear height. PlanningError when that view would be steeper than
+        `MAX_LOOK_ANGLE` (a camera leaning more: the 1-DOF gripper's, 49 deg). (A fixed offset
+        of G above the pickup does not do: the axis meets the table 0.04 m ahead of G on the
+        2-DOF gripper, 0.12 m on the 1-DOF one.)"""
         top = max(scene_top(self.pieces, scene_T, self.unit),
                   scene_top(self.pieces, {move.piece: move.release_X_TB}, self.unit))
         kf = move_keyframes(move, RigidTransform(), self.gripper, top, self.pieces[move.piece], unit=self.unit,
                             config=self.config.keyframes)
-        X = kf.X_above_pickup
-        return self.ik.solve(RigidTransform(X.rotation(), X.translation() + [0.0, 0.0, rise]), end.q)
+        R_G = kf.X_above_pickup.rotation().matrix()
+        piece = self.pieces[move.piece]
+        X_TB = move.pickup_pose.X_TB(piece, self.unit)
+        c = X_TB[:3, :3] @ ((piece.cells_array + 0.5).mean(axis=0) * self.unit) + X_TB[:3, 3]
+        X = X_GC.GetAsMatrix4()
+        d = R_G @ X[:3, :3] @ [0.0, 0.0, 1.0]  # the optical axis in W
+        lean = np.array([d[0], d[1], 0.0])
+        u = lean / np.linalg.norm(lean) if np.linalg.norm(lean) > 1e-6 else lean
+        # Within LOOK_OFF_AXIS of the axis (well inside the image), as near straight down as that allows.
+        angle = max(LOOK_ANGLE, math.acos(min(1.0, -float(d[2]))) - LOOK_OFF_AXIS)
+        if angle > MAX_LOOK_ANGLE:
+            raise PlanningError(f"look at {move.piece}: from a vertical gripper the wrist camera would see it "
+                                f"{math.degrees(angle):.0f} deg from straight down (at most "
+                                f"{math.degrees(MAX_LOOK_ANGLE):.0f})")
+        r = np.sin(angle) * u - np.array([0.0, 0.0, np.cos(angle)])  # camera -> block
+        t = R_G @ X[:3, 3]  # G -> camera in W
+        h = max(height, kf.X_above_pickup.translation()[2] + t[2])  # camera height above the table
+        p_G = c - r * (h - c[2]) / np.cos(angle) - t
+        return self.ik.solve(RigidTransform(kf.X_above_pickup.rotation(), p_G), end.q)
 
     def joint_move(self, q_to, end: ArmEnd, *, kind: str, label: str) -> TimedMotion:
         """A minimum-jerk joint-space move from `end` to q_to (survey pose or home)."""

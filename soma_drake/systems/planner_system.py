@@ -32,8 +32,8 @@ States (paper §4-§7 as a loop, issue 10):
   EXECUTE         move i: looks at the build (every placed block still in place?) and at
                   the block to pick (where the move's pickup expects it, 5 mm / 5 deg?),
                   else RECOVER (depth, `relook` on by default: first a verified joint move
-                  to 5 cm above the move's above-pickup pose and a fresh wrist view of the
-                  block, whose pose replaces the survey's; a block seen lying tilted there
+                  over the block, the wrist camera's axis on its centre from the close-up
+                  height, and a fresh wrist view of it, whose pose replaces the survey's; a block seen lying tilted there
                   is righted first, one not seen at all starts a fresh survey); times the
                   move from where the arm's schedule ends over the scene as it is,
                   verifies it with Drake's collision checker and hands it to the
@@ -815,11 +815,22 @@ class PlannerSystem(LeafSystem):
 
     def _look(self, context, s: _State, t: float, move: Move, scene) -> _State:
         """Depth, with `relook`: before a pickup from the table, the arm stops above the block
-        (a verified joint move), the wrist camera takes a fresh view, and the block's pose
-        seen there replaces the survey's; EXECUTE then goes on with it."""
+        (a verified joint move to `MoveMotions.look_joints`: the block's centre on the wrist
+        camera's axis from the close-up height), the wrist camera takes a fresh view, and the
+        block's pose seen there replaces the survey's; EXECUTE then goes on with it."""
         if s.look_phase == "":
             w = time.perf_counter()
-            q = self.mm.look_joints(move, s.end, scene)
+            try:
+                q = self.mm.look_joints(move, s.end, scene, self._X_GC, self._closeup_height)
+            except PlanningError:  # the camera leans too much: a close-up pose, then home before the move
+                from soma_drake.perception.views import look_at_pose
+
+                X = self._pickup_X_TB(move)
+                c = X[:3, :3] @ self._centres[move.piece] + X[:3, 3]
+                s = dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w, look_phase="still")
+                return dc.replace(self._to_view(s, f"look {move.piece}", look_at_pose([c[0], c[1], 0.0],
+                                                                                      self._closeup_height), t, scene),
+                                  at_view=True)
             s = dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w, look_phase="still", at_view=False)
             return self._route(s, [q], f"look {move.piece}", t, scene)
         if s.look_phase == "still":

@@ -13,6 +13,7 @@ import pytest
 from soma_drake.core.grasps import DEFAULT_WEIGHTS, MovePlanner, Neighbours
 from soma_drake.core.grippers import gripper_config
 from soma_drake.core.layout import BlockPose, is_upright
+from soma_drake.core.partial_build import check_placement
 from soma_drake.core.pieces import SOMA
 from soma_drake.core.regrasp import Spot
 from soma_drake.core.righting import PRESS_FLOOR, flat_equivalents, press_over, push_over, righting_move
@@ -81,6 +82,26 @@ def test_the_grasp_closes_across_the_leaning_block_and_puts_it_down_flat(name, a
     assert rel[:, 2].min() == pytest.approx(0.0, abs=1e-9)
     assert piece.is_stable(m.release_label) and not is_upright(piece, m.release_label)
     assert m.release_pose.x == pytest.approx(0.30) and m.release_pose.y == pytest.approx(-0.20)
+
+
+def test_a_fitted_lean_is_taken_with_the_wrist_vertical():
+    """The V's 6-DoF fit in the closed-loop test (leaning 45 deg on its diagonal, seen by the look
+    before its pickup): the fingertips turn whichever way keeps the wrist vertical, and the block
+    held that way is where the fit has it (a sign slip here once asked for the block 56 mm and
+    90 deg off, and the loop refused the move)."""
+    piece, g = SOMA["V"], gripper_config("2dof")
+    X = np.array([[-0.0021, -0.0017, -1.0000, 0.6094],
+                  [0.7073, -0.7069, -0.0003, 0.0642],
+                  [-0.7069, -0.7073, 0.0027, 0.0525],
+                  [0.0000, 0.0000, 0.0000, 1.0000]])
+    m = righting_move(MovePlanner(g, DEFAULT_WEIGHTS, UNIT), piece, X, Spot(0.3, -0.2, 0.0), Neighbours([], UNIT), 0, g)
+    assert abs(m.pickup_X_TG[2, 2] - 1.0) < 1e-9
+    c, s = math.cos(m.pickup_tilt), math.sin(m.pickup_tilt)
+    X_GP = np.array([[c, 0, s, 0], [0, 1, 0, 0], [-s, 0, c, 0], [0, 0, 0, 1.0]])
+    held = m.pickup_X_TG @ X_GP @ m.X_PB
+    assert check_placement(piece, held, X, unit=UNIT, position_tolerance=0.002,
+                           angle_tolerance=math.radians(2.0)).ok
+    assert abs(abs(math.degrees(m.pickup_tilt - m.release_tilt)) - 45.0) < 1.0
 
 
 def test_the_flat_orientation_is_found_with_its_turn():

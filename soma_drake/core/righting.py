@@ -173,8 +173,11 @@ def righting_move(planner: MovePlanner, piece: Piece, X_TB: np.ndarray, spot: Sp
                 align = float(a @ y_G)
                 if abs(align) < math.cos(MAX_GRASP_MISALIGN):
                     continue
-                tilt = float(gr.pickup_tilt) + math.copysign(theta, align)
-                if abs(tilt) > gripper.tilt_limit + 1e-9:
+                # The fingertips turned by the lean, whichever way keeps the wrist vertical.
+                turns = [float(gr.pickup_tilt) + k * math.copysign(theta, align) for k in (1.0, -1.0)]
+                vertical = math.cos(MAX_AXIS_TILT + MAX_GRASP_MISALIGN)
+                tilt = next((tt for tt in turns if _pickup_frame(X_TB, gr.X_PB, tt, gripper)[2, 2] > vertical), None)
+                if tilt is None or abs(tilt) > gripper.tilt_limit + 1e-9:
                     continue
                 if not _clears_gripper(piece, X_TB, _pickup_frame(X_TB, gr.X_PB, tilt, gripper), gripper,
                                        float(gr.opening), tilt, planner.unit):

@@ -32,9 +32,10 @@ States (paper §4-§7 as a loop, issue 10):
   EXECUTE         move i: looks at the build (every placed block still in place?) and at
                   the block to pick (where the move's pickup expects it, 5 mm / 5 deg?),
                   else RECOVER (depth, `relook` on by default: first a verified joint move
-                  over the block, the wrist camera's axis on its centre from the close-up
-                  height, and a fresh wrist view of it, whose pose replaces the survey's; a block seen lying tilted there
-                  is righted first, one not seen at all starts a fresh survey); times the
+                  over the block (`MoveMotions.look_joints`, or a close-up pose) and a
+                  fresh wrist view of it, whose pose replaces the survey's; a block seen
+                  lying tilted there is righted first, one not seen at all starts a fresh
+                  survey); times the
                   move from where the arm's schedule ends over the scene as it is,
                   verifies it with Drake's collision checker and hands it to the
                   MotionController (`motions` output, a MotionBatch); waits for it to play
@@ -849,10 +850,10 @@ class PlannerSystem(LeafSystem):
         if found:
             b = found[0]
             held = next((x for x in s.layout.blocks if x.piece == move.piece), None)
-            if b.ambiguous and held is not None and math.hypot(b.x - held.x, b.y - held.y) < self._pickup_tol[0] \
-                    and (held.label == b.label or (b.piece, held.label) in b.alternatives):
-                # A view from above cannot tell the orientation (a block standing on its side);
-                # the pose believed (where a confirmed move put it) is one it allows: kept.
+            if b.ambiguous and held is not None and math.hypot(b.x - held.x, b.y - held.y) < self.unit:
+                # A view from above cannot tell the orientation (a block standing on its side)
+                # and sees it where it was believed: the pose believed (where the survey saw it,
+                # or a confirmed move put it) is kept.
                 return self._execute(context, s, t)
             s = dc.replace(s, layout=s.layout.with_block(b.block_pose()))
             return self._execute(context, s, t)

@@ -23,7 +23,7 @@ from soma_drake.core.grasps import MovePlanner, Neighbours
 from soma_drake.core.grippers import GripperConfig
 from soma_drake.core.layout import DEFAULT_REACH, BlockPose, ReachArea, polygon_distance
 from soma_drake.core.partial_build import table_pose
-from soma_drake.core.pieces import Piece
+from soma_drake.core.pieces import Piece, convex_hull_2d
 from soma_drake.core.plan import Move
 from soma_drake.core.poses import placement_pose
 from soma_drake.core.regrasp import Spot, put_down_targets
@@ -216,10 +216,6 @@ def _corners_T(piece: Piece, X_TB: np.ndarray, unit: float) -> np.ndarray:
     return pts @ X[:3, :3].T + X[:3, 3]
 
 
-def _cross2(a, b) -> float:
-    return float(a[0] * b[1] - a[1] * b[0])
-
-
 def _plow(piece: Piece, yaw: float, p0, p1, centre, X_TB: np.ndarray, gripper: GripperConfig) -> Move:
     """The "plow" Move: G vertical at `yaw`, from p0 (pickup_X_TG) to p1 (release_X_TG),
     fingers closed; its pickup pose only records where the block's centre was."""
@@ -230,24 +226,6 @@ def _plow(piece: Piece, yaw: float, p0, p1, centre, X_TB: np.ndarray, gripper: G
     pose = BlockPose(piece.name, 0, float(centre[0]), float(centre[1]), 0.0)
     return Move(piece.name, "plow", X0, 0.0, X1, 0.0, 0.0, gripper.min_opening, 0.0, np.eye(4), pose, 0,
                 np.asarray(X_TB, float), (), None)
-
-
-def _hull(points: np.ndarray) -> np.ndarray:
-    """Convex hull (counter-clockwise) of 2D points (monotone chain)."""
-    pts = sorted(map(tuple, np.round(points, 9)))
-    if len(pts) < 3:
-        return np.array(pts)
-
-    def half(seq):
-        out = []
-        for p in seq:
-            while len(out) >= 2 and _cross2(np.subtract(out[-1], out[-2]), np.subtract(p, out[-2])) <= 0:
-                out.pop()
-            out.append(p)
-        return out
-
-    lower, upper = half(pts), half(reversed(pts))
-    return np.array(lower[:-1] + upper[:-1])
 
 
 def _outside(poly: np.ndarray, p: np.ndarray) -> float:
@@ -275,7 +253,7 @@ def press_over(piece: Piece, X_TB: np.ndarray, unit: float, gripper: GripperConf
     keeps the palm highest over the block. PlanningError when none."""
     X = np.asarray(X_TB, float)
     P = _corners_T(piece, X, unit)
-    support = _hull(P[P[:, 2] < P[:, 2].min() + 0.002][:, :2])
+    support = convex_hull_2d(P[P[:, 2] < P[:, 2].min() + 0.002][:, :2])
     if len(support) < 3:
         raise PlanningError(f"press {piece.name} over: it does not rest on a face of its hull")
     # Points of the upper surface: every cube's top-facing face centres and corners.
@@ -312,7 +290,7 @@ def press_over(piece: Piece, X_TB: np.ndarray, unit: float, gripper: GripperConf
         landing = landing[[0, 1, 3, 2]]
         if any(polygon_distance(landing, np.asarray(k, float)) <= 0.0 for k in keep_out):
             continue
-        if any(polygon_distance(landing, _hull(q)) <= PUSH_CLEARANCE for q in other_pts):
+        if any(polygon_distance(landing, convex_hull_2d(q)) <= PUSH_CLEARANCE for q in other_pts):
             continue
         if not all(reach.x_min <= x <= reach.x_max and reach.y_min <= y <= reach.y_max for x, y in landing):
             continue

@@ -775,8 +775,7 @@ class PlannerSystem(LeafSystem):
         if bad is not None:  # a look at the build before every move: is everything still in place?
             return self._go(s, "RECOVER", t, f"before move {len(s.made) + 1}: {bad.describe()}", error=bad.describe())
         if move.kind == "plow":  # no grasp: the push touches the block, checked over the others
-            if s.at_view:
-                s = self._route(dc.replace(s, at_view=False), [self.mm.q_home], "survey done", t, scene)
+            s = self._leave_view(s, t, scene)
             w = time.perf_counter()
             motion = self.mm.plow(len(s.made), move, s.end, scene)
             s = dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w)
@@ -794,14 +793,20 @@ class PlannerSystem(LeafSystem):
             if not chk.ok:
                 return self._go(s, "RECOVER", t, f"before move {len(s.made) + 1}: {chk.describe().replace('planned', 'expected')}",
                                 error=chk.describe().replace('planned', 'expected'))
-        if s.at_view:  # from the survey's last camera pose: home first (see _survey_done)
-            s = self._route(dc.replace(s, at_view=False), [self.mm.q_home], "survey done", t, scene)
+        s = self._leave_view(s, t, scene)
         w = time.perf_counter()
         index = len(s.made)
         motion = self.mm.move(index, move, s.end, scene)
         s = dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w)
         s = self._hand_over(s, [motion], scene, t)
         return dc.replace(s, current=move, queue=s.queue[1:], made=s.made + (move,))
+
+    def _leave_view(self, s: _State, t: float, scene) -> _State:
+        """From a camera pose (`at_view`: the survey's last, or a close-up look): a routed move
+        home first, where the moves' transits start from (see `_survey_done`)."""
+        if not s.at_view:
+            return s
+        return self._route(dc.replace(s, at_view=False), [self.mm.q_home], "survey done", t, scene)
 
     def _in_build_area(self, s: _State, X_TB: np.ndarray, margin: float | None = None) -> bool:
         """True when a block at X_TB lies over the target's footprint grown by `margin`

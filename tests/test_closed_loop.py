@@ -67,7 +67,8 @@ def test_the_loop_is_one_diagram_with_named_systems_and_ports(vl):
 @pytest.mark.slow
 def test_two_blocks_closed_loop_with_wrist_depth(vl, tmp_path):
     """The loose blocks come from the wrist camera's depth images: an overview and a close-up of
-    each block, each taken after a verified joint move to its pose (no teleporting)."""
+    each block the overview is unsure of (each block is looked at again before its pickup),
+    each taken after a verified joint move to its pose (no teleporting)."""
     scenario, _ = vl
     run = run_closed_loop(scenario, tmp_path, perception="depth", replay=False)
     r = run.report
@@ -75,7 +76,16 @@ def test_two_blocks_closed_loop_with_wrist_depth(vl, tmp_path):
     _check_built(r, scenario.unit)
     assert r["time_split"]["total"]["perception_s"] > 1.0  # the arm went to the survey poses and back
     plan_note = next(e["note"] for e in r["state_timeline"] if e["state"] == "PLAN")
-    assert "detected in 3 views" in plan_note  # overview + a close-up of each of the two blocks
+    overview = r["captures"][0]
+    assert overview["name"] == "overview"
+    unsure = {b["piece"] for b in overview["blocks"] if b["ambiguous"] or b["confidence"] < 1.0}
+    unsure |= {"V", "L"} - {b["piece"] for b in overview["blocks"]}  # not seen: a close-up of its spot
+    closeups = [c["name"] for c in r["captures"] if c["name"].startswith("closeup_")]
+    assert {n for n in closeups if n[len("closeup_"):] in ("V", "L")} == {f"closeup_{p}" for p in unsure
+                                                                          if p in {b["piece"] for b in overview["blocks"]}}
+    assert f"detected in {1 + len(closeups)} view" in plan_note, plan_note
+    looks = [c["name"] for c in r["captures"] if c["name"].startswith("look ")]
+    assert looks == ["look L", "look V"] or looks == ["look V", "look L"]  # each block seen again before its pickup
     assert r["perception_time_s"] > 0
 
 
@@ -281,12 +291,13 @@ def test_depth_locates_a_block_off_its_place_in_the_build_and_places_it_again(vl
     assert "recovery: a fresh survey of the table" not in notes
     assert [(m.kind, m.piece) for m in state.made] == [("place", "L"), ("place", "V"), ("place", "V")]
     # Taken again where the fit found it: the pickup frame moved with the block across the
-    # grasp axis y_G (along it the closing pads centre the block).
+    # grasp axis y_G (along it the closing pads centre the block), by the push to within the
+    # fit's error (~1 mm with the station's depth noise).
     moved = state.made[2].pickup_X_TG[:3, 3] - state.made[1].release_X_TG[:3, 3]
     y_G = state.made[2].pickup_X_TG[:3, 1]
     across = moved - (moved @ y_G) * y_G
     push = np.array([0.0, 0.0035])
-    np.testing.assert_allclose(across[:2], push - (push @ y_G[:2]) * y_G[:2], atol=8e-4)
+    np.testing.assert_allclose(across[:2], push - (push @ y_G[:2]) * y_G[:2], atol=1.2e-3)
     assert [(c["piece"], c["verdict"]) for c in state.checks[-2:]] == [("V", "ok"), ("", "ok")]  # + the final look
     final = _final(loop, root)
     place = {m.piece: m.release_X_TB for m in state.made if m.kind == "place"}

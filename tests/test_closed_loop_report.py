@@ -150,9 +150,10 @@ def test_depth_run_reports_perception_per_block_and_the_recovery(depth_run):
     split = r["time_split"]
     assert split["categories"] == list(LOOP_CATEGORIES) and "survey_s" not in split["total"]
     rows = {row["piece"]: row for row in split["per_block"]}
-    # Each block: its close-up and its look before the pickup (the arm's way there and the wait).
+    # Each block: its look before the pickup (the arm's way there and the wait; a close-up too
+    # where the overview was unsure of it).
     for piece in ("V", "L"):
-        assert rows[piece]["perception_s"] > 1.0, rows[piece]
+        assert rows[piece]["perception_s"] > 0.5, rows[piece]
         assert rows[piece]["grasp_s"] > 0 and rows[piece]["recovery_s"] == 0.0
     # The total also holds the overview and the way back home after the survey.
     assert split["total"]["perception_s"] > sum(row["perception_s"] for row in rows.values()) + 1.0
@@ -160,8 +161,11 @@ def test_depth_run_reports_perception_per_block_and_the_recovery(depth_run):
         pytest.approx(split["assembly_time_s"], abs=1e-6)
     # The captures the planner asked for, and which of them the perception answered.
     # (each placement confirmed by a wrist view: "check L", "check V"; then the whole build)
-    assert [c["name"] for c in r["captures"]] == ["overview", "closeup_L", "closeup_V", "look L", "check L", "look V",
-                                                  "check V", "final look"]
+    names = [c["name"] for c in r["captures"]]
+    closeups = [n for n in names if n.startswith("closeup_")]
+    assert names == ["overview"] + closeups + ["look L", "check L", "look V", "check V", "final look"]
+    unsure = {b["piece"] for b in r["captures"][0]["blocks"] if b["ambiguous"] or b["confidence"] < 1.0}
+    assert set(closeups) == {f"closeup_{p}" for p in unsure}  # only where the overview was unsure
     assert all(c["t_done_s"] >= c["t_capture_s"] for c in r["captures"])
     # The recovery: the V seen 12 mm off by the look before its pickup, its move re-made from there.
     (rec,) = r["recoveries"]
@@ -199,12 +203,13 @@ def test_depth_run_replay_shows_each_detection_from_its_capture(depth_run, vl): 
         assert len(shown) == 1 and abs(shown[0] - 64 * d["t_show_s"]) <= 1  # a frame at 64 fps
         if d["t_hide_s"] is not None:
             assert d["t_hide_s"] > d["t_show_s"] and keys[-1]["value"] is False
-    # Each outline sits at its detection's pose: for the close-up of the L (not moved yet), the
-    # cubes there are the plant's cubes of the L where the scenario put it, to a few mm.
+    # Each outline sits at its detection's pose: for the survey's last view of the L (not moved
+    # yet), the cubes there are the plant's cubes of the L where the scenario put it, to a few mm.
     transforms = {c["path"]: np.array(c["matrix"]).reshape(4, 4).T for c in commands
                   if c.get("type") == "set_transform" and c["path"].startswith("/drake/detections/")}
-    (path,) = [d["path"] for d in drawn if d["capture"] == "closeup_L" and d["piece"] == "L"]
-    seen = next(b for b in captures["closeup_L"]["blocks"] if b["piece"] == "L")
+    survey = [c["name"] for c in r["captures"] if c["name"] == "overview" or c["name"].startswith("closeup_")][-1]
+    (path,) = [d["path"] for d in drawn if d["capture"] == survey and d["piece"] == "L"]
+    seen = next(b for b in captures[survey]["blocks"] if b["piece"] == "L")
     X_det = block_pose(SOMA["L"], seen["label"], seen["x"], seen["y"], seen["yaw"], scenario.unit)
     np.testing.assert_allclose(transforms["/drake/" + path], X_det, atol=1e-9)
     (start,) = [b for b in scenario.block_layout() if b[0].name == "L"]
@@ -215,8 +220,8 @@ def test_depth_run_replay_shows_each_detection_from_its_capture(depth_run, vl): 
     assert gaps.max() < 3e-3, gaps
     # The look at V after the nudge: its outline where the camera saw it, 12 mm from the survey's.
     look = next(b for b in captures["look V"]["blocks"] if b["piece"] == "V")
-    survey = next(b for b in captures["closeup_V"]["blocks"] if b["piece"] == "V")
-    assert np.hypot(look["x"] - survey["x"], look["y"] - survey["y"]) == pytest.approx(0.012, abs=2e-3)
+    before = next(b for b in captures[survey]["blocks"] if b["piece"] == "V")
+    assert np.hypot(look["x"] - before["x"], look["y"] - before["y"]) == pytest.approx(0.012, abs=2e-3)
 
 
 @pytest.mark.slow

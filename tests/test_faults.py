@@ -94,13 +94,16 @@ def test_knock_over_without_a_block_picks_a_loose_one_by_seed():
 
 
 @pytest.mark.slow
-def test_slip_lets_the_held_block_slide_in_the_grasp():
+@pytest.mark.parametrize("gripper", ["2dof", "1dof"])
+def test_slip_lets_the_held_block_slide_in_the_grasp(gripper):
     """A real grasp (the pick demo's: close on the T block, lift, hold): the slip fires when
-    the block is 3 cm up and lets the grip down for 40 ms; the block slides down in the pads."""
+    the block is 3 cm up and lets the grip down for 40 ms; the block slides down in the pads.
+    On the 1-DOF gripper the pads sit `finger_offset` off G (its grasps once went unseen)."""
     from soma_drake.station.pick_demo import pick_motion
     from soma_drake.systems.controller import make_controlled_station
 
-    scenario = load_scenario(None, "pick", "{faults: [!Slip {grasp: 1, lift: 0.03, duration: 0.04}]}")
+    scenario = load_scenario(None, "pick", "{gripper: %s, faults: [!Slip {grasp: 1, lift: 0.03, duration: 0.04}]}"
+                             % gripper)
     scenario = dc.replace(scenario, cameras={}).validate()
     motion, scenario = pick_motion(scenario, lift=0.10, hold=0.3, start_above=True)
     simulator, station, controller = make_controlled_station(scenario)

@@ -65,6 +65,36 @@ def test_noisy_overview_then_closeups_fuse(three_blocks):
         assert b.views >= 1 and b.position_sigma < 0.0005
 
 
+def test_unsure_only_closeups_go_where_the_overview_is_unsure():
+    """`unsure_only` (the closed loop, which looks at each block again before its pickup):
+    no close-up above a block seen whole and unambiguous; one above a block seen in part or
+    ambiguous, and above every issue with a position."""
+    from soma_drake.perception.results import BlockDetection, Detections, PerceptionIssue
+
+    det = Detections(blocks=(BlockDetection("L", 1, 0.4, 0.0, 0.1),
+                             BlockDetection("T", 2, 0.5, 0.1, 0.2, confidence=0.75),
+                             BlockDetection("A", 3, 0.3, 0.1, 0.3, ambiguous=True)),
+                     issues=(PerceptionIssue("truncated", "partly hidden", 0.6, -0.1),
+                             PerceptionIssue("missing_piece", "no B")))
+    assert [n for n, _ in closeup_poses(det, side_views_for_ambiguous=False)] == \
+        ["closeup_L", "closeup_T", "closeup_A", "closeup_truncated_0"]
+    names = [n for n, _ in closeup_poses(det, side_views_for_ambiguous=False, unsure_only=True)]
+    assert names == ["closeup_T", "closeup_A", "closeup_truncated_0"]
+
+
+def test_noisy_overview_fused_with_its_unsure_closeups_is_within_a_millimetre(three_blocks):
+    blocks, scene = three_blocks
+    det = DepthBlockDetector()
+    rng = np.random.default_rng(5)
+    ov = noisy_view(scene.render(CAM, look_at_pose((0.45, 0.0), 0.5, yaw=math.pi / 2)), rng, DepthNoiseConfig())
+    first = det.detect(ov, expected=[b[0] for b in blocks])
+    views = [ov] + [noisy_view(scene.render(CAM, X), rng, DepthNoiseConfig())
+                    for _, X in closeup_poses(first, side_views_for_ambiguous=False, unsure_only=True)]
+    fused = det.detect(views, expected=[b[0] for b in blocks])
+    for name, label, x, y, yaw in blocks:
+        _check(fused, name, label, x, y, yaw, pos_tol=0.001, yaw_tol=math.radians(1.0))
+
+
 def test_spike_filter_removes_isolated_spikes_and_flying_pixels():
     d = np.full((40, 40), 0.30, dtype=np.float32)
     d[10:30, 10:30] = 0.25                  # a box top

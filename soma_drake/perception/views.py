@@ -44,11 +44,14 @@ def overview_pose(centre: Sequence[float] = (0.45, 0.0), height: float = 0.62,
 
 
 def closeup_poses(detections: Detections, height: float = 0.25, tilt: float = math.radians(35),
-                  side_views_for_ambiguous: bool = True) -> list[tuple[str, np.ndarray]]:
+                  side_views_for_ambiguous: bool = True, unsure_only: bool = False) -> list[tuple[str, np.ndarray]]:
     """(name, X_TC) close-ups: one above each block or issue with a position, plus four
-    tilted views along the axes of each ambiguous block (to look under its overhang)."""
+    tilted views along the axes of each ambiguous block (to look under its overhang).
+    `unsure_only`: none above a block seen whole (confidence 1) and unambiguous, for a
+    caller that looks at each block again before picking it (the closed loop's looks)."""
     poses = []
-    spots = [(f"closeup_{b.piece}", (b.x, b.y), b.ambiguous, b.yaw) for b in detections.blocks]
+    spots = [(f"closeup_{b.piece}", (b.x, b.y), b.ambiguous, b.yaw) for b in detections.blocks
+             if not unsure_only or b.ambiguous or b.confidence < 1.0]
     spots += [(f"closeup_{i.kind}_{k}", (i.x, i.y), True, 0.0) for k, i in enumerate(detections.issues)
               if np.isfinite(i.x) and i.kind in ("unknown_object", "touching_blocks", "truncated", "not_flat")]
     for name, xy, ambiguous, yaw in spots:

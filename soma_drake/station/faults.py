@@ -334,6 +334,7 @@ class FaultInjector(LeafSystem):
         if self._has_gripper:
             self._palm = int(plant.GetBodyByName("body", gripper).index())
             self._X_FG = X_FG(gripper_config).GetAsMatrix4()
+            self._finger_offset = float(gripper_config.finger_offset)  # pads' centre on x_G
             self._max_opening = gripper_config.max_opening
             self._max_force = gripper_config.max_force
             names = finger_joint_names(gripper_config)
@@ -389,10 +390,12 @@ class FaultInjector(LeafSystem):
         return float(sum(x[i] for i in self._finger_q))
 
     def _held_block(self, context, poses) -> int:
-        """The block between the closed pads (a cube centre at the grasp point), or -1."""
+        """The block between the closed pads (a cube centre at the pads' centre, which the
+        1-DOF gripper has `finger_offset` along x_G from G), or -1."""
         if not self._has_gripper or self._opening(context) > self._max_opening - 1e-3:
             return -1
-        p = self._p_WG(context)
+        X = self._X_WG(context)
+        p = X[:3, 3] + self._finger_offset * X[:3, 0]
         for k, X in enumerate(poses):
             centres = self._cells_B[k] @ X[:3, :3].T + X[:3, 3]
             if np.min(np.linalg.norm(centres - p, axis=1)) < 0.6 * self._unit:
@@ -455,13 +458,13 @@ class FaultInjector(LeafSystem):
                     LateFrame: "depth frame held back"}[type(f)]
             self._fire(s, i, record, t, f"{what} on {f.camera} for {duration:.3f} s")
             return
-        k = self._target_block(s, i, f)
+        p_WG = self._p_WG(context)
+        k = self._target_block(s, i, f, poses, p_WG)
         if k is None:
             s.status[i] = "skipped"
             s.records.append(dict(record, time=t, what="skipped: no block to act on"))
             return
-        p_WG = self._p_WG(context)
-        if k == s.held or (p_WG is not None and np.linalg.norm(poses[k][:3, 3] - p_WG) < f.arm_clearance):
+        if k < 0 or k == s.held or (p_WG is not None and np.linalg.norm(poses[k][:3, 3] - p_WG) < f.arm_clearance):
             return  # wait for the arm to move away
         X0 = poses[k].copy()
         X1 = X0.copy()
@@ -483,7 +486,10 @@ class FaultInjector(LeafSystem):
         record["block"] = self._names[k]
         self._fire(s, i, record, t, what)
 
-    def _target_block(self, s: _State, i: int, f) -> typing.Optional[int]:
+    def _target_block(self, s: _State, i: int, f, poses, p_WG) -> typing.Optional[int]:
+        """The block fault i acts on; None: none is left (skipped); -1: wait. A knock-over's
+        own choice (no `block`) is seeded among the loose blocks away from the arm, so that
+        it fires when the arm has left the build even if the loop goes on to pick blocks."""
         if f.block:
             return self._pieces_index(f.block)
         if isinstance(f, Nudge):
@@ -491,8 +497,11 @@ class FaultInjector(LeafSystem):
         loose = [k for k in range(len(self._bodies)) if k not in s.grasped and k != s.held]
         if not loose:
             return None
+        free = [k for k in loose if p_WG is None or np.linalg.norm(poses[k][:3, 3] - p_WG) >= f.arm_clearance]
+        if not free:
+            return -1
         rng = np.random.default_rng([self._seed, i, 0xfa])
-        return loose[int(rng.integers(len(loose)))]
+        return free[int(rng.integers(len(free)))]
 
     def _pieces_index(self, piece: str) -> int:
         return next(k for k, p in enumerate(self._pieces) if p.name == piece)

@@ -81,10 +81,7 @@ class MoveMotions:
         """The timed motion of `move` (label "move {index+1} ...") from `end`, its clear
         height over the scene (piece -> X_TB now) and the block where it is put; not yet
         verified."""
-        top = max(scene_top(self.pieces, scene_T, self.unit),
-                  scene_top(self.pieces, {move.piece: move.release_X_TB}, self.unit))
-        kf = move_keyframes(move, RigidTransform(), self.gripper, top, self.pieces[move.piece], unit=self.unit,
-                            config=self.config.keyframes)
+        kf = self._keyframes(move, scene_T)
         label = f"move {index + 1} ({move.kind} {move.piece})"
         return self.builder.move_motion(index, label, move.kind, kf, np.asarray(end.q, dtype=float), end.opening,
                                         end.tilt, self.names.get(move.piece, f"block_{move.piece}"))
@@ -112,10 +109,7 @@ class MoveMotions:
         `MAX_LOOK_ANGLE` (a camera leaning more: the 1-DOF gripper's, 49 deg). (A fixed offset
         of G above the pickup does not do: the axis meets the table 0.04 m ahead of G on the
         2-DOF gripper, 0.12 m on the 1-DOF one.)"""
-        top = max(scene_top(self.pieces, scene_T, self.unit),
-                  scene_top(self.pieces, {move.piece: move.release_X_TB}, self.unit))
-        kf = move_keyframes(move, RigidTransform(), self.gripper, top, self.pieces[move.piece], unit=self.unit,
-                            config=self.config.keyframes)
+        kf = self._keyframes(move, scene_T)
         R_G = kf.X_above_pickup.rotation().matrix()
         piece = self.pieces[move.piece]
         X_TB = move.pickup_pose.X_TB(piece, self.unit)
@@ -136,11 +130,31 @@ class MoveMotions:
         p_G = c - r * (h - c[2]) / np.cos(angle) - t
         return self.ik.solve(RigidTransform(kf.X_above_pickup.rotation(), p_G), end.q)
 
-    def joint_move(self, q_to, end: ArmEnd, *, kind: str, label: str) -> TimedMotion:
-        """A minimum-jerk joint-space move from `end` to q_to (survey pose or home)."""
+    def joint_move(self, q_to, end: ArmEnd, *, kind: str, label: str, gripper=None) -> TimedMotion:
+        """A minimum-jerk joint-space move from `end` to q_to (survey pose or home). The
+        gripper holds its opening and tilt, or with `gripper` = (opening, tilt) sets them on
+        the way at its rated speeds, as far as the move's time allows (`pickup_gripper`: a
+        look sets the next pickup's, so the pickup need not wait for the fingers)."""
         m = go_home_motion(end.q, q_to, self.scenario.arm_limits, opening=end.opening, tilt=end.tilt, label=label,
                            forward_kinematics=self.ik.fk if hasattr(self.ik, "fk") else None)
+        if gripper is not None:
+            from soma_drake.models.grippers import TILT_SPEED
+
+            T = m.q.end_time()
+            tilt = _ramp(end.tilt, gripper[1], TILT_SPEED, T) if self.gripper.can_tilt else m.tilt
+            m = dc.replace(m, opening=_ramp(end.opening, gripper[0], self.gripper.max_speed, T), tilt=tilt)
         return dc.replace(m, kind=kind) if kind != m.kind else m
+
+    def pickup_gripper(self, move: Move, scene_T: Mapping[str, np.ndarray]) -> tuple[float, float]:
+        """(opening, fingertip tilt) the gripper takes for `move`'s pickup (its approach)."""
+        kf = self._keyframes(move, scene_T)
+        return float(kf.opening), float(kf.pickup_tilt)
+
+    def _keyframes(self, move: Move, scene_T: Mapping[str, np.ndarray]):
+        top = max(scene_top(self.pieces, scene_T, self.unit),
+                  scene_top(self.pieces, {move.piece: move.release_X_TB}, self.unit))
+        return move_keyframes(move, RigidTransform(), self.gripper, top, self.pieces[move.piece], unit=self.unit,
+                              config=self.config.keyframes)
 
     def home(self, end: ArmEnd, scene_T) -> TimedMotion:
         """The open loop's go-home (transit to the initial joints)."""
@@ -163,6 +177,19 @@ class MoveMotions:
         T = motion.q.end_time()
         return ArmEnd(motion.q.value(T).ravel().copy(), float(motion.opening.value(motion.opening.end_time())[0, 0]),
                       float(motion.tilt.value(motion.tilt.end_time())[0, 0]))
+
+
+def _ramp(x0: float, x1: float, speed: float, T: float):
+    """x0 -> x1 at `speed` from t = 0, held there; on [0, T] (stopped at T if not there)."""
+    from pydrake.trajectories import PiecewisePolynomial
+
+    t1 = abs(x1 - x0) / speed
+    if t1 <= 1e-9:
+        return PiecewisePolynomial.ZeroOrderHold([0.0, T], np.array([[x0, x0]]))
+    if t1 >= T:
+        xT = x0 + (x1 - x0) * T / t1
+        return PiecewisePolynomial.FirstOrderHold([0.0, T], np.array([[x0, xT]]))
+    return PiecewisePolynomial.FirstOrderHold([0.0, t1, T], np.array([[x0, x1, x1]]))
 
 
 def survey_joints(mm: MoveMotions, X_WC_goal: RigidTransform, X_GC: RigidTransform, q_near) -> np.ndarray:

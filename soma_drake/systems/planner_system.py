@@ -104,6 +104,10 @@ log = logging.getLogger(__name__)
 STATES = ("OBSERVE_TARGET", "SURVEY_BLOCKS", "PLAN", "EXECUTE", "VERIFY", "RECOVER", "DONE", "FAILED")
 PERCEPTION_MODES = ("ground_truth", "depth")
 TARGET_MODES = ("given", "observe")
+#: With `relook`, up to this many close-ups where the overview is unsure join the overview
+#: in one fused set (TriggeredPerception keeps 8 views by default); more: every block's
+#: close-up, without the overview.
+_MAX_UNSURE_CLOSEUPS = 7
 
 
 @dc.dataclass(frozen=True)
@@ -159,6 +163,10 @@ class _State(_Immutable):
     detections: Detections | None = None  # what the survey saw
     looked: int = -1  # the move (index) whose block was looked at again (relook)
     at_view: bool = False  # the arm ended the survey at a camera pose (relook: the first look goes from there)
+    # The joints the last routed joint moves came by, newest first (from their end back to
+    # their start), and `at_view` at their start: `_leave_view` can retrace them.
+    route_back: tuple = ()
+    route_back_view: bool = False
     look_phase: str = ""
     check_phase: str = ""  # depth VERIFY: "", "wait", "still", "wait_again"
     final_phase: str = ""  # depth: the final look at the whole build: "", "still", "wait", "done"
@@ -532,12 +540,13 @@ class PlannerSystem(LeafSystem):
         X = RigidTransform(np.asarray(X_TC, float))
         return self._route(s, list(survey_joint_candidates(self.mm, X, self._X_GC, s.end.q))[:4], label, t, scene)
 
-    def _route(self, s: _State, goals, label: str, t: float, scene=None) -> _State:
+    def _route(self, s: _State, goals, label: str, t: float, scene=None, gripper=None) -> _State:
         """Hands over verified joint moves to the first of `goals` (joint vectors) reached
         without collision over `scene` (piece -> X_TB; default: the blocks where the scenario
         put them): straight, or by way of the initial joints or of the overview pose (a
         straight joint move between far-apart wrist poses can fold the gripper into the
-        forearm). PlanningError (the first failure) when none is."""
+        forearm); `gripper` (opening, tilt) is set on the last leg (`MoveMotions.joint_move`).
+        PlanningError (the first failure) when none is."""
         from soma_drake.perception.views import overview_pose
 
         w = time.perf_counter()
@@ -552,11 +561,14 @@ class PlannerSystem(LeafSystem):
                 route = [q] if via is None else [via, q]
                 motions, end = [], s.end
                 for k, qk in enumerate(route):
-                    motions.append(self.mm.joint_move(qk, end, kind="survey",
-                                                      label=label + (" (via)" if k < len(route) - 1 else "")))
+                    last = k == len(route) - 1
+                    motions.append(self.mm.joint_move(qk, end, kind="survey", label=label + ("" if last else " (via)"),
+                                                      gripper=gripper if last else None))
                     end = self.mm.end_of(motions[-1])
                 try:
-                    return self._hand_over(dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w),
+                    back = tuple(np.asarray(q_, float).copy() for q_ in reversed([s.end.q] + route[:-1]))
+                    return self._hand_over(dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w,
+                                                      route_back=back, route_back_view=s.at_view),
                                            motions, scene or {}, t)
                 except PlanningError as e:
                     first = first or e
@@ -650,8 +662,15 @@ class PlannerSystem(LeafSystem):
         rest = s.survey[1:]
         if s.capture.name == "overview" and self._closeups:
             from soma_drake.perception.views import closeup_poses
-            rest = tuple(closeup_poses(det, height=self._closeup_height, side_views_for_ambiguous=False))
-            s = dc.replace(s, survey_fresh=True)
+            rest = tuple(closeup_poses(det, height=self._closeup_height, side_views_for_ambiguous=False,
+                                       unsure_only=self._relook))
+            if self._relook and len(rest) < _MAX_UNSURE_CLOSEUPS:
+                # Each block is looked at again before its pickup: close-ups only where the
+                # overview is unsure, fused with the overview (information-weighted).
+                s = dc.replace(s, survey_fresh=False)
+            else:
+                rest = tuple(closeup_poses(det, height=self._closeup_height, side_views_for_ambiguous=False))
+                s = dc.replace(s, survey_fresh=True)
         if rest:
             return dc.replace(s, survey=rest, survey_phase="move")
         if s.resurvey:
@@ -666,7 +685,7 @@ class PlannerSystem(LeafSystem):
         s = self._survey_done(context, dc.replace(s, layout=layout, survey_phase="done", detections=det,
                                                   tilted=tuple(tilted.items())), t)
         n_views = s.capture.serial - int((s.target or {}).get("captures", 0))  # the target's views not counted
-        return self._go(s, "PLAN", t, f"{len(layout.blocks)} blocks detected in {n_views} views")
+        return self._go(s, "PLAN", t, f"{len(layout.blocks)} blocks detected in {n_views} view{'s' * (n_views != 1)}")
 
     def _survey_done(self, context, s: _State, t: float) -> _State:
         """Back to the initial joints, where the moves' transits are made from (a transit
@@ -803,10 +822,29 @@ class PlannerSystem(LeafSystem):
 
     def _leave_view(self, s: _State, t: float, scene) -> _State:
         """From a camera pose (`at_view`: the survey's last, or a close-up look): a routed move
-        home first, where the moves' transits start from (see `_survey_done`)."""
+        home first, where the moves' transits start from (see `_survey_done`). Where every
+        route home would fold the wrist into the forearm (the 1-DOF gripper's close-up
+        poses), the arm retraces the joint moves that brought it (verified again over the
+        scene now) to where it stood before, and goes home from there if that was a camera
+        pose too."""
         if not s.at_view:
             return s
-        return self._route(dc.replace(s, at_view=False), [self.mm.q_home], "survey done", t, scene)
+        s = dc.replace(s, at_view=False)
+        try:
+            return self._route(s, [self.mm.q_home], "survey done", t, scene)
+        except PlanningError as e:
+            if not s.route_back:
+                raise
+            log.info("planner: from the camera pose no route home (%s): the way it came, back", e)
+        w = time.perf_counter()
+        motions, end = [], s.end
+        for q in s.route_back:
+            motions.append(self.mm.joint_move(q, end, kind="survey", label="back from the view"))
+            end = self.mm.end_of(motions[-1])
+        was_view = s.route_back_view
+        s = self._hand_over(dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w, route_back=()),
+                            motions, scene, t)
+        return self._route(s, [self.mm.q_home], "survey done", t, scene) if was_view else s
 
     def _in_build_area(self, s: _State, X_TB: np.ndarray, margin: float | None = None) -> bool:
         """True when a block at X_TB lies over the target's footprint grown by `margin`
@@ -838,7 +876,7 @@ class PlannerSystem(LeafSystem):
                                                                                       self._closeup_height), t, scene),
                                   at_view=True)
             s = dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w, look_phase="still", at_view=False)
-            return self._route(s, [q], f"look {move.piece}", t, scene)
+            return self._route(s, [q], f"look {move.piece}", t, scene, gripper=self.mm.pickup_gripper(move, scene))
         if s.look_phase == "still":
             if not self._controller_idle(context, s):
                 return s
@@ -1057,12 +1095,19 @@ class PlannerSystem(LeafSystem):
     def _locate(self, view, believed: dict, loose: dict, wrong: tuple) -> tuple[dict, list]:
         """Fits each block a build check saw out of place in `view` (most evidence first,
         each fit kept for the next); a fit counts when the check, run again with it, finds
-        the block in place there. Returns (piece -> X_TB located, the fits for the record)."""
+        the block in place there. A block the check finds in place where it was believed,
+        once the ones before it are located (its "wrong" was a moved neighbour's pixels),
+        counts as located there. Returns (piece -> X_TB located, the fits for the record)."""
         from soma_drake.perception.build_check import check_build
         from soma_drake.perception.build_locate import locate_block
 
         found, fits, believed = {}, [], dict(believed)
         for p in wrong:
+            if found and check_build(view, self.pieces, believed, self.unit, context=loose).verdict(p) == "ok":
+                fits.append({"piece": p, "offset": [0.0, 0.0, 0.0], "in_place_once_others_located": True,
+                             "explains_view": True})
+                found[p] = believed[p]
+                continue
             fit = locate_block(view, self.pieces, {**loose, **believed}, p, self.unit)
             again = check_build(view, self.pieces, {**believed, p: fit.X_TB}, self.unit, context=loose)
             ok = fit.improved and again.verdict(p) == "ok"

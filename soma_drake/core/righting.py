@@ -31,7 +31,11 @@ from soma_drake.core.rotations import ROTATIONS
 from soma_drake.errors import PlanningError
 
 #: A body axis this close to horizontal (rad) is taken as the axis the block is turned about.
-MAX_AXIS_TILT = math.radians(6.0)
+#: The rest of the tilt the grasp cannot take up, so it stays within the collision checker's
+#: limit on how far a block may lie turned from where the gripper takes it (2 x
+#: `VerifyConfig.rest_angle`, 2.3 deg); at 6 deg a tower trial's righting of the P was refused
+#: at verification (5.0 deg) and the run failed. A block leaning more is tipped instead.
+MAX_AXIS_TILT = math.radians(2.0)
 #: The grasp's closing axis y_G within this angle (rad) of that axis.
 MAX_GRASP_MISALIGN = math.radians(6.0)
 

@@ -108,6 +108,8 @@ TARGET_MODES = ("given", "observe")
 #: in one fused set (TriggeredPerception keeps 8 views by default); more: every block's
 #: close-up, without the overview.
 _MAX_UNSURE_CLOSEUPS = 7
+#: The error a tip move ("plow") leaves for RECOVER: where the block fell, a fresh survey finds.
+_TIPPED = "pushed over: where it lies now is for a fresh survey"
 
 
 @dc.dataclass(frozen=True)
@@ -941,7 +943,7 @@ class PlannerSystem(LeafSystem):
             if s.plan is None:
                 return self._go(s, "SURVEY_BLOCKS", t, f"{move.piece} pushed over: a fresh survey", survey=None,
                                 survey_phase="")
-            err = f"{move.piece} pushed over: where it lies now is for a fresh survey"
+            err = f"{move.piece} {_TIPPED}"
             return self._go(s, "RECOVER", t, err, error=err, wrong=(move.piece,))
         if self.perception == "depth":
             return self._verify_by_view(context, s, t, move)
@@ -1139,15 +1141,17 @@ class PlannerSystem(LeafSystem):
         plan = s.plan
         # Placed: the pieces the loop put into the build; loose: the others, where they lie.
         placed_now = {p: scene[p] for p in s.placed}
-        counts = dict(s.attempts)
-        culprit = s.error.split(" ", 1)[0] if s.error else ""
-        counts[culprit] = counts.get(culprit, 0) + 1
-        if counts[culprit] > self._max_recoveries:
-            raise PlanningError(f"recovery: {culprit} still wrong after {self._max_recoveries} recoveries ({s.error})")
         if self.perception == "ground_truth":  # the plant's blocks that no longer lie flat
             s = dc.replace(s, tilted=tuple((p, X) for p, X in scene.items()
                                            if p not in placed_now and not self._flat(p, X)))
         tilted = dict(s.tilted)
+        counts = dict(s.attempts)
+        culprit = s.error.split(" ", 1)[0] if s.error else ""
+        # A block a tip move has laid flat is progress, not another failed recovery.
+        if not (s.error.endswith(_TIPPED) and culprit not in tilted):
+            counts[culprit] = counts.get(culprit, 0) + 1
+        if counts.get(culprit, 0) > self._max_recoveries:
+            raise PlanningError(f"recovery: {culprit} still wrong after {self._max_recoveries} recoveries ({s.error})")
         loose = self._loose_layout({p: X for p, X in scene.items() if p not in placed_now and p not in tilted}, (),
                                    s.layout or plan.layout)
         righting, loose = self._righting(s, loose)  # tilted blocks: first put down flat

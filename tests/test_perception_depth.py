@@ -50,12 +50,18 @@ def test_clean_closeups_give_submillimetre_poses(three_blocks):
         assert not b.ambiguous and b.edge_points > 50
 
 
-def test_noisy_overview_then_closeups_fuse(three_blocks):
+def _noisy_overview(three_blocks):
+    """(detector, noise generator, the overview view, its detections) of the three blocks."""
     blocks, scene = three_blocks
     det = DepthBlockDetector()
     rng = np.random.default_rng(5)
     ov = noisy_view(scene.render(CAM, look_at_pose((0.45, 0.0), 0.5, yaw=math.pi / 2)), rng, DepthNoiseConfig())
-    first = det.detect(ov, expected=[b[0] for b in blocks])
+    return det, rng, ov, det.detect(ov, expected=[b[0] for b in blocks])
+
+
+def test_noisy_overview_then_closeups_fuse(three_blocks):
+    blocks, scene = three_blocks
+    det, rng, _, first = _noisy_overview(three_blocks)
     assert {b.piece for b in first.blocks} == {"L", "T", "A"}
     views = [noisy_view(scene.render(CAM, X), rng, DepthNoiseConfig())
              for n, X in closeup_poses(first) if "_side" not in n]
@@ -84,10 +90,7 @@ def test_unsure_only_closeups_go_where_the_overview_is_unsure():
 
 def test_noisy_overview_fused_with_its_unsure_closeups_is_within_a_millimetre(three_blocks):
     blocks, scene = three_blocks
-    det = DepthBlockDetector()
-    rng = np.random.default_rng(5)
-    ov = noisy_view(scene.render(CAM, look_at_pose((0.45, 0.0), 0.5, yaw=math.pi / 2)), rng, DepthNoiseConfig())
-    first = det.detect(ov, expected=[b[0] for b in blocks])
+    det, rng, ov, first = _noisy_overview(three_blocks)
     views = [ov] + [noisy_view(scene.render(CAM, X), rng, DepthNoiseConfig())
                     for _, X in closeup_poses(first, side_views_for_ambiguous=False, unsure_only=True)]
     fused = det.detect(views, expected=[b[0] for b in blocks])

@@ -23,10 +23,12 @@ States (paper §4-§7 as a loop, issue 10):
                   ends in FAILED, saying why
   SURVEY_BLOCKS   find the loose blocks: ground truth reads their poses from the plant
                   (`body_poses` input, the arm stays home); depth drives the arm to the
-                  overview pose and then above each block seen (survey_blocks' sequence)
-                  with verified joint moves, triggers a capture at each (`capture` output,
-                  read by `TriggeredPerception`), fuses the close-ups' `detections`, and
-                  goes back to the initial joints (with `relook`: stays, see EXECUTE); a
+                  overview pose and then above each block seen (survey_blocks' sequence;
+                  with `relook` only above those the overview is unsure of, fused with
+                  it: each block is looked at again before its pickup) with verified
+                  joint moves, triggers a capture at each (`capture` output, read by
+                  `TriggeredPerception`), fuses the close-ups' `detections`, and goes
+                  back to the initial joints (with `relook`: stays, see EXECUTE); a
                   block seen lying tilted (6-DoF fit) is righted before the plan
   PLAN            `core.planner.plan_assembly` on the layout seen
   EXECUTE         move i: looks at the build (every placed block still in place?) and at

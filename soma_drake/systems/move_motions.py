@@ -20,6 +20,7 @@ from pydrake.math import RigidTransform
 
 from soma_drake.core.plan import Move
 from soma_drake.errors import PlanningError
+from soma_drake.models.grippers import TILT_SPEED
 from soma_drake.motion.config import TrajectoryConfig
 from soma_drake.motion.keyframes import cube_corners, move_keyframes
 from soma_drake.motion.timed_motion import TimedMotion
@@ -138,8 +139,6 @@ class MoveMotions:
         m = go_home_motion(end.q, q_to, self.scenario.arm_limits, opening=end.opening, tilt=end.tilt, label=label,
                            forward_kinematics=self.ik.fk if hasattr(self.ik, "fk") else None)
         if gripper is not None:
-            from soma_drake.models.grippers import TILT_SPEED
-
             T = m.q.end_time()
             tilt = _ramp(end.tilt, gripper[1], TILT_SPEED, T) if self.gripper.can_tilt else m.tilt
             m = dc.replace(m, opening=_ramp(end.opening, gripper[0], self.gripper.max_speed, T), tilt=tilt)

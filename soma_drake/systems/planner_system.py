@@ -563,12 +563,7 @@ class PlannerSystem(LeafSystem):
         for q in goals:
             for via in vias:
                 route = [q] if via is None else [via, q]
-                motions, end = [], s.end
-                for k, qk in enumerate(route):
-                    last = k == len(route) - 1
-                    motions.append(self.mm.joint_move(qk, end, kind="survey", label=label + ("" if last else " (via)"),
-                                                      gripper=gripper if last else None))
-                    end = self.mm.end_of(motions[-1])
+                motions = self._joint_moves(s.end, route, label, gripper)
                 try:
                     back = tuple(np.asarray(q_, float).copy() for q_ in reversed([s.end.q] + route[:-1]))
                     return self._hand_over(dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w,
@@ -579,6 +574,17 @@ class PlannerSystem(LeafSystem):
         if first is None:
             raise PlanningError(f"{label}: no joint goal to move to")
         raise first
+
+    def _joint_moves(self, end: ArmEnd, route, label: str, gripper=None) -> list:
+        """Joint moves from `end` through the joints of `route` in turn ("(via)" on all but
+        the last leg, which sets `gripper`, see `MoveMotions.joint_move`); not yet verified."""
+        motions = []
+        for k, q in enumerate(route):
+            last = k == len(route) - 1
+            motions.append(self.mm.joint_move(q, end, kind="survey", label=label + ("" if last else " (via)"),
+                                              gripper=gripper if last else None))
+            end = self.mm.end_of(motions[-1])
+        return motions
 
     def _target_seen(self, s: _State, t: float, centres_T: np.ndarray, grid_yaw: float, wall0: float, *,
                      views: int, observation=None, note: str = "") -> _State:
@@ -666,15 +672,14 @@ class PlannerSystem(LeafSystem):
         rest = s.survey[1:]
         if s.capture.name == "overview" and self._closeups:
             from soma_drake.perception.views import closeup_poses
-            rest = tuple(closeup_poses(det, height=self._closeup_height, side_views_for_ambiguous=False,
-                                       unsure_only=self._relook))
-            if self._relook and len(rest) < _MAX_UNSURE_CLOSEUPS:
-                # Each block is looked at again before its pickup: close-ups only where the
-                # overview is unsure, fused with the overview (information-weighted).
-                s = dc.replace(s, survey_fresh=False)
-            else:
-                rest = tuple(closeup_poses(det, height=self._closeup_height, side_views_for_ambiguous=False))
-                s = dc.replace(s, survey_fresh=True)
+            # With `relook` each block is looked at again before its pickup: close-ups only
+            # where the overview is unsure, fused with the overview (information-weighted).
+            unsure = tuple(closeup_poses(det, height=self._closeup_height, side_views_for_ambiguous=False,
+                                         unsure_only=True)) if self._relook else None
+            fuse = unsure is not None and len(unsure) < _MAX_UNSURE_CLOSEUPS
+            rest = unsure if fuse else tuple(closeup_poses(det, height=self._closeup_height,
+                                                           side_views_for_ambiguous=False))
+            s = dc.replace(s, survey_fresh=not fuse)
         if rest:
             return dc.replace(s, survey=rest, survey_phase="move")
         if s.resurvey:
@@ -841,10 +846,7 @@ class PlannerSystem(LeafSystem):
                 raise
             log.info("planner: from the camera pose no route home (%s): the way it came, back", e)
         w = time.perf_counter()
-        motions, end = [], s.end
-        for q in s.route_back:
-            motions.append(self.mm.joint_move(q, end, kind="survey", label="back from the view"))
-            end = self.mm.end_of(motions[-1])
+        motions = self._joint_moves(s.end, s.route_back, "back from the view")
         was_view = s.route_back_view
         s = self._hand_over(dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w, route_back=()),
                             motions, scene, t)

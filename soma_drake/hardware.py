@@ -172,6 +172,12 @@ def _closed_loop(args, scenario, station, arm, q, out) -> int:
     return 0
 
 
+#: A played trajectory is done when the measured joints are this close (rad) to its last
+#: command, or ARRIVAL_WAIT s after it was sent.
+ARRIVAL_TOLERANCE = 2e-4
+ARRIVAL_WAIT = 3.0
+
+
 def _play(scenario, station, q_measured, motions, total: float) -> int:
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
@@ -198,11 +204,22 @@ def _play(scenario, station, q_measured, motions, total: float) -> int:
             simulator.AdvanceTo(t)
             status = controller.status(simulator.get_context())
             print(f"t = {t:5.2f} s  {status.label or 'idle'}", flush=True)
+        # The arm trails its commands (the servo's lookahead, more on a loaded computer): done
+        # when it has arrived at the last command, held there, or after ARRIVAL_WAIT s.
+        q_end = np.asarray(motions[-1].q.value(motions[-1].q.end_time())).ravel()
+        t_done = t
+        while (np.abs(station.GetOutputPort("ur5e.position_measured").Eval(context) - q_end).max()
+               > ARRIVAL_TOLERANCE and t < t_done + ARRIVAL_WAIT):
+            t += 0.05
+            simulator.AdvanceTo(t)
     except DriverError as e:
         print(f"{PROG}: {one_line(e)}", file=sys.stderr)
         return EXIT_HALTED
     q = station.GetOutputPort("ur5e.position_measured").Eval(context)
-    print("done in {:.2f} s; final joints {}".format(time.monotonic() - start, " ".join(f"{v:+.4f}" for v in q)))
+    off = float(np.abs(q - q_end).max())
+    print("done in {:.2f} s; final joints {}; {:.1e} rad from the last command{}".format(
+        time.monotonic() - start, " ".join(f"{v:+.4f}" for v in q), off,
+        "" if off <= ARRIVAL_TOLERANCE else f" (not arrived after {ARRIVAL_WAIT:.0f} s more)"), flush=True)
     return 0
 
 

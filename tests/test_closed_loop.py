@@ -231,6 +231,7 @@ def test_a_block_found_leaning_before_its_pickup_is_righted_and_built(vl):
     assert leant_at is not None and state.mode == "DONE", state.timeline
     (rec,) = state.recoveries
     assert rec["detected"] == "V lies tilted where the look before its pickup saw it" and rec["righted"] == ["V"]
+    assert abs(rec["tilt_deg"]["V"] - 45.0) < 3.0, rec  # the record says how far over it was seen
     kinds = [(m.kind, m.piece) for m in state.made]
     assert kinds == [("place", "L"), ("preposition", "V"), ("place", "V")], kinds
     righting = state.made[1]

@@ -30,7 +30,10 @@ def folder(tmp_path_factory):
 
 
 def overrides(ur_host, robotiq_host, folder, robotiq_port=63352):
-    return (f"{{model_drivers: {{ur5e: !UrRtdeDriver {{host: {ur_host}, frequency: 125.0, connect_timeout: 1.0}}, "
+    """The emulators' addresses and a lenient RTDE watchdog (2 Hz, not the config's 10 Hz): the
+    test machine may be loaded (the suite runs on two workers); what is tested is the stream."""
+    return (f"{{model_drivers: {{ur5e: !UrRtdeDriver {{host: {ur_host}, frequency: 125.0, connect_timeout: 1.0, "
+            "watchdog_frequency: 2.0}, "
             f"gripper: !Robotiq2f85Driver {{host: {robotiq_host}, port: {robotiq_port}, timeout: 0.5}}, "
             f"cam_wrist: !ReplayCamera {{folder: '{folder}'}}}}}}")
 
@@ -105,8 +108,6 @@ def test_bad_configs_are_one_line_and_exit_2(folder, tmp_path):
 
 
 def test_a_protective_stop_during_a_run_is_one_line_and_exit_1(folder):
-
-
     ur_host, robotiq_host = fresh_host(), fresh_host()
     with FakeUr(ur_host, q0=Q_START) as ur, FakeRobotiq(robotiq_host):
         proc = subprocess.Popen([sys.executable, "-m", "soma_drake.hardware", "--scenario", HARDWARE,
@@ -165,9 +166,10 @@ def test_a_two_block_assembly_is_built_through_the_fake_ur_and_servos(folder, tm
                          for m in motions])
     ur_host = fresh_host()
     with FakeUr(ur_host, q0=Q_START) as ur, FakeDynamixel(ids=(1, 2), positions=(1024, 2048)) as bus:
-        # A lenient RTDE watchdog (2 Hz): the test machine may be loaded; the stream is what is tested.
+        # A lenient RTDE watchdog (2 Hz) and tracking limit (0.35 rad): the test machine may be
+        # loaded, and a starved emulator lags the commands; the stream is what is tested.
         drivers = (f"model_drivers: {{ur5e: !UrRtdeDriver {{host: {ur_host}, frequency: 125.0, connect_timeout: 1.0, "
-                   "watchdog_frequency: 2.0}, "
+                   "watchdog_frequency: 2.0, max_tracking_error: 0.35}, "
                    f"gripper: !DynamixelGripperDriver {{port: {bus.port}, motor_ids: [1, 2]}}, "
                    f"cam_wrist: !ReplayCamera {{folder: '{folder}'}}}}")
         result = hardware("--scenario", HARDWARE, "--scenario_name", "replay", "--scenario_text",

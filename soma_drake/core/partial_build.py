@@ -396,8 +396,28 @@ def replan_from_partial(plan: AssemblyPlan, placed_now: Mapping[str, np.ndarray]
     return Recovery(kept, tuple(replaced), tuple(checks), tuple(moves) + rest, tuple(out_order))
 
 
-__all__ = ["POSITION_TOLERANCE", "ANGLE_TOLERANCE", "PlacementCheck", "pose_error", "check_placement", "table_pose",
+__all__ = ["POSITION_TOLERANCE", "ANGLE_TOLERANCE", "PlacementCheck", "pose_error", "check_placement", "table_pose", "tilt_from_flat",
            "planned_placements", "resting_on", "replace_move", "take_out_move", "plan_rest", "Recovery", "replan_from_partial"]
+
+
+def _nearest_flat(R: np.ndarray) -> tuple[float, int, np.ndarray]:
+    """(tilt, i, R_z) of the flat orientation nearest to R: R = R_z * ROTATIONS[i] up to the
+    tilt, the angle between the block's would-be vertical and the table's normal."""
+    from soma_drake.core.rotations import ROTATIONS
+
+    best = None
+    for i, R_L in enumerate(ROTATIONS):
+        Rz = R @ np.asarray(R_L, dtype=float).T
+        if best is None or Rz[2, 2] > best[0]:
+            best = (Rz[2, 2], i, Rz)
+    c, i, Rz = best
+    return math.acos(max(-1.0, min(1.0, float(c)))), i, Rz
+
+
+def tilt_from_flat(X_TB: np.ndarray) -> float:
+    """How far (rad) a block at X_TB is tilted from lying flat on one of its faces: 0 flat,
+    up to 45 deg on an edge (the report's record of a block pushed over or leaning)."""
+    return _nearest_flat(np.asarray(X_TB, dtype=float)[:3, :3])[0]
 
 
 def table_pose(piece, X_TB: np.ndarray, unit: float, *, max_tilt: float = math.radians(5.0)) -> BlockPose:
@@ -408,14 +428,7 @@ def table_pose(piece, X_TB: np.ndarray, unit: float, *, max_tilt: float = math.r
     from soma_drake.core.rotations import ROTATIONS, label_of
 
     X = np.asarray(X_TB, dtype=float)
-    R = X[:3, :3]
-    best = None
-    for i, R_L in enumerate(ROTATIONS):
-        Rz = R @ np.asarray(R_L, dtype=float).T
-        if best is None or Rz[2, 2] > best[0]:
-            best = (Rz[2, 2], i, Rz)
-    c, i, Rz = best
-    tilt = math.acos(max(-1.0, min(1.0, float(c))))
+    tilt, i, Rz = _nearest_flat(X[:3, :3])
     if tilt > max_tilt:
         raise PlanningError(f"block {piece.name}: lies tilted by {math.degrees(tilt):.1f} deg, not flat on the table")
     yaw = math.atan2(Rz[1, 0], Rz[0, 0])

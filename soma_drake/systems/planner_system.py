@@ -92,7 +92,7 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 from soma_drake.core.layout import BlockPose, Layout
 from soma_drake.core.partial_build import (ANGLE_TOLERANCE, POSITION_TOLERANCE, PlacementCheck, check_placement,
                                            planned_placements, pose_error,
-                                           replan_from_partial, table_pose)
+                                           replan_from_partial, table_pose, tilt_from_flat)
 from soma_drake.core.plan import AssemblyPlan, Move
 from soma_drake.core.poses import same_from_above
 from soma_drake.core.shapes import Shape
@@ -1196,7 +1196,8 @@ class PlannerSystem(LeafSystem):
         if any(m.kind == "plow" for m in righting):  # pushed over first; re-planned after a fresh survey
             action = "; ".join(f"{_tip_verb(m)} {m.piece} over (lying tilted)" for m in righting if m.kind == "plow")
             info = {"t": round(t, 4), "detected": s.error, "action": action, "replaced": [], "taken_out": [],
-                    "righted": list(tilted), "moves": len(righting), "planning_ms": 1e3 * (time.perf_counter() - w0)}
+                    "righted": list(tilted), "tilt_deg": _tilts(tilted), "moves": len(righting),
+                    "planning_ms": 1e3 * (time.perf_counter() - w0)}
             s = dc.replace(s, queue=righting, n_planned=len(s.made) + len(righting), recoveries=s.recoveries + (info,),
                            attempts=tuple(counts.items()), error="", resurvey=False, wrong=(),
                            located=s.located + s.tilted, tilted=(), final_phase="")
@@ -1211,7 +1212,8 @@ class PlannerSystem(LeafSystem):
                 (p, scene[p]) for p in s.placed if p not in rec.kept) + s.tilted
         action = (f"right {', '.join(tilted)} (put down on a face); " if tilted else "") + rec.describe()
         info = {"t": round(t, 4), "detected": s.error, "action": action, "replaced": list(rec.replaced),
-                "taken_out": list(rec.taken_out), "righted": list(tilted), "moves": len(righting) + len(rec.moves),
+                "taken_out": list(rec.taken_out), "righted": list(tilted), "tilt_deg": _tilts(tilted),
+                "moves": len(righting) + len(rec.moves),
                 "planning_ms": 1e3 * dt}
         queue = righting + rec.moves
         s = dc.replace(s, queue=queue, placed=placed, n_planned=len(s.made) + len(queue),
@@ -1219,6 +1221,12 @@ class PlannerSystem(LeafSystem):
                        planning_s=s.planning_s + dt, resurvey=False, wrong=(), located=located, final_phase="",
                        tilted=())
         return self._go(s, "EXECUTE", t, action)
+
+
+def _tilts(tilted: dict[str, np.ndarray]) -> dict[str, float]:
+    """piece -> how far (deg) each block seen lying tilted is from flat, as perceived: the
+    record says how far over a block was before a tip move, and after it at the next one."""
+    return {p: round(math.degrees(tilt_from_flat(X)), 1) for p, X in tilted.items()}
 
 
 def _tip_verb(move: Move) -> str:

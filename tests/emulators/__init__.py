@@ -12,10 +12,17 @@ import os as _os
 
 # One counter for the whole pytest process: every emulator gets an address no other
 # emulator of this run has used (a port in TIME_WAIT on one cannot refuse the next),
-# offset by the process id so that two runs on one machine start apart.
-_hosts = _itertools.count(20 + _os.getpid() % 100)
+# offset per run so that two runs on one machine start apart. Under pytest-xdist each
+# worker takes its own residue of the addresses (worker k of n: k, k + n, ...), from an
+# offset all workers of the run share, so no two workers ever hand out one address.
+_worker = int(_os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)
+_workers = max(1, int(_os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+_run = _os.environ.get("PYTEST_XDIST_TESTRUNUID")
+_slots = 230 // _workers
+_hosts = _itertools.count((int(_run[:8], 16) if _run else _os.getpid()) % 100)
 
 
 def fresh_host() -> str:
-    """A loopback address 127.0.0.20-249 not used before in this process (until it wraps)."""
-    return f"127.0.0.{next(_hosts) % 230 + 20}"
+    """A loopback address 127.0.0.20-249 not used before in this process (until it wraps)
+    nor by another xdist worker of this run."""
+    return f"127.0.0.{20 + (next(_hosts) % _slots) * _workers + _worker}"

@@ -200,7 +200,7 @@ def make_closed_loop(scenario, perception: str = "ground_truth", *, meshcat=None
         scenario = dc.replace(scenario, cameras={})  # nothing renders
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", station or make_station(
-        scenario, meshcat=meshcat, block_up_axes=scenario_up_axes(scenario, strategy)))
+        scenario, meshcat=meshcat, block_up_axes=scenario_up_axes(scenario, strategy, as_seen=depth)))
     controller = builder.AddNamedSystem("controller", make_motion_controller(scenario, limits=scenario.arm_limits))
     connect_to_station(builder, controller, station)
     plant = _robot_plant(station, hardware)

@@ -280,3 +280,36 @@ def test_arm_follows_a_fast_move_with_acceleration_feedforward(small_station):
         errors.append(np.abs(q - q_ref.value(min(t + h / 2, 0.5)).ravel()).max())
     assert max(errors) < 1e-3, max(errors)
     assert errors[-1] < 1e-4  # and at rest on the goal
+
+
+def test_clearance_axes_as_seen_follow_the_body_frame_the_cameras_name():
+    """Tower, 2-DOF, seed 1 (a campaign trial that failed on this): the P lies in a label the
+    detectors name by another of its class (the P turns onto itself about its diagonal), so
+    the plan made from what is seen holds the P by another body frame than the plant's. The
+    axis vertical in the build, in the plant's frame, is where the clearance-free height
+    must go: checked here by the P's cells, which the planned pose and the plant frame give
+    alike, and by the plant frame's axis that the planned pose stands upright."""
+    from soma_drake.core.layout import Layout
+    from soma_drake.core.planner import plan_assembly
+    from soma_drake.station.sim_station import scenario_up_axes
+
+    scenario = dc.replace(load_scenario(None, "default", ""), target_shape="tower", gripper="2dof",
+                          random_seed=1).validate()
+    exact, seen = scenario_up_axes(scenario), scenario_up_axes(scenario, as_seen=True)
+    layout, pieces, u = scenario.layout(), scenario.piece_set(), scenario.layout().unit
+    P = pieces["P"]
+    b = layout.block("P")
+    assert P.canonical_label(b.label) != b.label  # the case this is about
+    assert exact["block_P"] != seen["block_P"]
+    canon = [dc.replace(x, label=pieces[x.piece].canonical_label(x.label)) for x in layout.blocks]
+    plan = plan_assembly(scenario.shape(), Layout(tuple(canon), layout.target_x, layout.target_y,
+                                                  layout.target_yaw, u), scenario.gripper_config())
+    X_TF = next(m.release_X_TB for m in plan.moves if m.kind == "place" and m.piece == "P")
+    R_BF = b.X_TB(P, u)[:3, :3].T @ dc.replace(b, label=P.canonical_label(b.label)).X_TB(P, u)[:3, :3]
+    R_TB = X_TF[:3, :3] @ R_BF.T  # the plant's block where the plan puts its frame F
+    cells = np.asarray(P.cells, float) + 0.5
+    in_F = np.round((X_TF[:3, :3] @ cells.T).T / 1.0, 6)
+    in_B = np.round((R_TB @ cells.T).T + (X_TF[:3, :3] @ cells.T).T.mean(0) - (R_TB @ cells.T).T.mean(0), 6)
+    assert sorted(map(tuple, in_F)) == sorted(map(tuple, in_B))  # the same cubes: a symmetry of the P
+    assert abs(R_TB[2, seen["block_P"]]) > 0.999 and abs(R_TB[2, exact["block_P"]]) < 1e-6
+    assert {k: v for k, v in seen.items() if k != "block_P"} == {k: v for k, v in exact.items() if k != "block_P"}

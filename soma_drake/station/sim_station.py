@@ -38,6 +38,7 @@ setpoint slewing at the gripper's rated speed and the force limited to max_force
 
 from __future__ import annotations
 
+import dataclasses as dc
 import logging
 
 import numpy as np
@@ -364,12 +365,20 @@ def plan_up_axes(planned: dict) -> dict[str, int]:
     return {name: vertical_axis(X) for name, X in planned.items()}
 
 
-def scenario_up_axes(scenario: Scenario, strategy: str = "first") -> dict[str, int] | None:
+def scenario_up_axes(scenario: Scenario, strategy: str = "first", *, as_seen: bool = False) -> dict[str, int] | None:
     """`plan_up_axes` of the plan of the scenario's true layout: the closed loop's simulated
     blocks get their manufacturing clearance on the faces that stand vertical in the build,
     as the open loop's do (the planner, which plans from what it perceives, sees none of
     this: it is the simulated blocks' geometry). None when the layout has no plan, or for
-    a hardware scenario (real blocks)."""
+    a hardware scenario (real blocks).
+
+    `as_seen`: plan from the layout as the cameras name it, each block by the canonical
+    label of its orientation class (`Piece.canonical_label`, what the detectors report).
+    A symmetric piece (the Soma P turns onto itself about its diagonal) then has another
+    body frame in the plan than in the plant, and the axis vertical in the build is mapped
+    back into the plant's frame; without this the P's clearance sat on its top and bottom
+    in a fifth of the depth trials (0.8-1.0 mm low, and once a Z on it tilted 3 deg)."""
+    from soma_drake.core.layout import Layout
     from soma_drake.core.planner import plan_assembly
     from soma_drake.errors import PlanningError
     from soma_drake.report import planned_poses_from_moves
@@ -377,11 +386,26 @@ def scenario_up_axes(scenario: Scenario, strategy: str = "first") -> dict[str, i
 
     if is_hardware_scenario(scenario):
         return None
+    layout, pieces = scenario.layout(), scenario.piece_set()
+    R_BF = {}  # piece -> the plan's body frame F in the plant's B
+    if as_seen:
+        seen = []
+        for b in layout.blocks:
+            c = dc.replace(b, label=pieces[b.piece].canonical_label(b.label))
+            R_BF[b.piece] = (b.X_TB(pieces[b.piece], layout.unit)[:3, :3].T
+                             @ c.X_TB(pieces[b.piece], layout.unit)[:3, :3])
+            seen.append(c)
+        layout = Layout(tuple(seen), layout.target_x, layout.target_y, layout.target_yaw, layout.unit)
     try:
-        plan = plan_assembly(scenario.shape(), scenario.layout(), scenario.gripper_config(), strategy=strategy)
+        plan = plan_assembly(scenario.shape(), layout, scenario.gripper_config(), strategy=strategy)
     except PlanningError:
         return None
-    return plan_up_axes(planned_poses_from_moves(plan.moves))
+    axes = plan_up_axes(planned_poses_from_moves(plan.moves))
+    for name, a in axes.items():
+        R = R_BF.get(name.removeprefix("block_"))
+        if R is not None:
+            axes[name] = int(np.argmax(np.abs(R[:, a])))
+    return axes
 
 
 def make_station(scenario: Scenario, meshcat: Meshcat | None = None, *,

@@ -17,9 +17,9 @@ from soma_drake.core.solver import solve
 
 # The property tests draw the same examples on every run (`ci`, the default), so a run's
 # verdict does not depend on luck; `HYPOTHESIS_PROFILE=explore` draws fresh ones each run (a
-# counterexample it finds is printed with its seed). Explored at this round: seed 1716, 1-DOF,
-# cube, upright blocks (`tests/test_planner.py`) has no plan: the L stands at x = 0.65 m and
-# cannot be pre-positioned onto a flat orientation (README, Not done).
+# counterexample it finds is printed with its seed). One such run found layout seed 1716, 1-DOF,
+# upright blocks with no plan (the L's first spot refused every put-down); the planner now tries
+# other spots, and `tests/test_planner.py` keeps that layout as a fixed case.
 settings.register_profile("ci", derandomize=True)
 settings.register_profile("explore", derandomize=False)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))

@@ -47,6 +47,35 @@ def test_random_layouts_give_checked_plans(seed, gripper, name, upright):
     check_plan(plan)
 
 
+@pytest.mark.parametrize("name", ["cube", "bridge", "stair"])
+def test_a_flagged_block_whose_own_spot_is_refused_is_put_down_on_another(name):
+    """Layout seed 1716 with upright blocks (a counterexample a fresh hypothesis run found): the
+    L stands upright at x = 0.65 m, and with the 1-DOF gripper every put-down on the spot it
+    is given first is refused (its pickup blocked by a neighbour on the way). The planner tries
+    the other free spots, and the plan passes the checker."""
+    from soma_drake.core.grippers import gripper_config
+    from soma_drake.core.grasps import DEFAULT_WEIGHTS, MovePlanner
+    from soma_drake.core.layout import DEFAULT_REACH
+    from soma_drake.core.planner import Neighbours
+    from soma_drake.core.regrasp import find_spots, plan_preposition
+
+    lay = random_layout(SOMA, 1716, upright=True)
+    g = gripper_config("1dof")
+    planner = MovePlanner(g, DEFAULT_WEIGHTS, lay.unit, base=(DEFAULT_REACH.base_x, DEFAULT_REACH.base_y))
+    radius = g.wrist.lateral_wrist_reach - g.flange_height - g.wrist.d6 - 1.5 * lay.unit
+    first = find_spots(lay, library_shape(name).extent, DEFAULT_REACH, 2, SOMA, wrist_reach=g.lateral_reach,
+                       wrist_radius=radius)[0]
+    index = {n: i for i, n in enumerate(SOMA.names)}
+    others = [(index[o.piece], SOMA[o.piece], o) for o in lay.blocks if o.piece != "L"]
+    with pytest.raises(PlanningError, match="pre-positioning stage: block L"):
+        plan_preposition(planner, SOMA["L"], lay.block("L"), first, Neighbours(others, lay.unit),
+                         sum(1 << i for _, _, o in others for i in [index[o.piece]]))
+    plan = plan_assembly(library_shape(name), lay, "1dof", strategy="best", solutions=_sols(name))
+    check_plan(plan)
+    (pre,) = [m for m in plan.moves if m.kind == "preposition"]
+    assert pre.piece == "L"
+
+
 def test_best_is_the_optimum_over_all_solutions():
     shape = library_shape("bridge")
     lay = random_layout(SOMA, 2)

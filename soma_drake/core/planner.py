@@ -83,6 +83,8 @@ from soma_drake.errors import PlanningError
 log = logging.getLogger(__name__)
 
 STRATEGIES = ("first", "best")
+#: How many free spots a flagged block tries for its pre-positioning before the plan fails.
+MAX_PREPOSITION_SPOTS = 6
 
 
 # --- search -------------------------------------------------------------------------
@@ -553,17 +555,38 @@ def plan_assembly(shape: Shape, layout: Layout, gripper: GripperConfig | str = "
     pre_moves: list[Move] = []
     current = layout
     if flagged:
-        spots = find_spots(layout, shape.extent, reach, len(flagged) + 1, pieces, wrist_reach=wrist_reach,
-                           wrist_radius=wrist_radius)
+        def spots_for(count):
+            return find_spots(layout, shape.extent, reach, count, pieces, wrist_reach=wrist_reach,
+                              wrist_radius=wrist_radius)
+
+        spots = spots_for(len(flagged) + 1)
+        free = list(spots)  # block i tries spot i first, then the others still free, then more
         index = {n: i for i, n in enumerate(pieces.names)}
-        for b, spot in zip(flagged, spots):
+        for b in flagged:
             others = [(index[o.piece], pieces[o.piece], o) for o in current.blocks if o.piece != b.piece]
             on_table = sum(1 << index[o.piece] for o in current.blocks if o.piece != b.piece)
-            cand, pose = plan_preposition(planner, pieces[b.piece], b, spot, Neighbours(others, layout.unit),
-                                          on_table)
+            found, tried, error = None, 0, None
+            while found is None:
+                if tried == len(free):  # every spot so far refused: the next one out (a put-down
+                    try:                 # or its pickup blocked near one spot may be free at another)
+                        more = spots_for(len(spots) + 1)
+                    except PlanningError:
+                        raise error from None
+                    spots = more
+                    free.append(more[-1])
+                try:
+                    found = free[tried], *plan_preposition(planner, pieces[b.piece], b, free[tried],
+                                                           Neighbours(others, layout.unit), on_table)
+                except PlanningError as e:
+                    error = error or e
+                    tried += 1
+                    if tried >= MAX_PREPOSITION_SPOTS:
+                        raise error from None
+            spot, cand, pose = found
+            free.remove(spot)
             pre_moves.append(_move(cand, "preposition", release_pose=pose))
             current = current.with_block(pose)
-        regrasp_spot = spots[-1]
+        regrasp_spot = free[0]  # one more spot than flagged blocks, each took one
     else:
         def regrasp_spot():
             return find_spots(layout, shape.extent, reach, 1, pieces, wrist_reach=wrist_reach,

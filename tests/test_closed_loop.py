@@ -6,6 +6,7 @@ Everything runs for real: the PlannerSystem plans, times and collision-checks ea
 the simulation, the MotionController plays it into the physics station, and the judgement at
 the end is read from the plant, independently of the planner's own checks."""
 
+import dataclasses as dc
 import json
 import math
 
@@ -324,3 +325,35 @@ def test_depth_recovers_from_a_scenario_fault_through_the_command_line(vl, tmp_p
     assert len(r["recoveries"]) >= 1 and "located in the wrist view" in r["recoveries"][0]["detected"], r["recoveries"]
     assert r["recoveries"][0]["replaced"] == ["V"]
     _check_built(r, scenario.unit)
+
+
+@pytest.mark.slow
+def test_from_a_close_up_with_no_way_home_the_arm_retraces_the_survey_until_home():
+    """1-DOF, stair, layout seed 2 (a campaign trial that failed on this): the survey ends at its
+    second close-up, and from there, as from the first close-up, every route home folds the
+    wrist into the forearm. The arm retraces its verified camera moves one at a time (the last
+    close-up back to the first, the first back to the overview... ) until it is home, and the
+    first move's transit starts there; the planner does not fail."""
+    scenario = dc.replace(load_scenario(None, "default", ""), target_shape="stair", gripper="1dof",
+                          random_seed=2).validate()
+    loop = make_closed_loop(scenario, "depth")
+    sim, root = loop.simulator, loop.simulator.get_mutable_context()
+    sim.Initialize()
+    batches = {}
+    while root.get_time() < 8.0:
+        sim.AdvanceTo(root.get_time() + 0.05)
+        ps = loop.planner_state(root)
+        batches[ps.batch.serial] = ps.batch.motions
+        if ps.mode == "FAILED" or ps.made:
+            break
+    assert ps.mode != "FAILED", ps.timeline
+    motions = [m for _, ms in sorted(batches.items()) for m in ms]
+    labels = [m.label for m in motions]
+    back = [i for i, lab in enumerate(labels) if lab == "back from the view"]
+    assert len(back) >= 2, labels
+    q_home = loop.planner.mm.q_home
+    after = motions[back[-1]]
+    q_end = np.asarray(after.q.value(after.q.end_time())).ravel()
+    assert np.abs(q_end - q_home).max() < 1e-6 or any(
+        np.abs(np.asarray(m.q.value(m.q.end_time())).ravel() - q_home).max() < 1e-6
+        for m in motions[back[-1] + 1:] if m.label == "survey done"), labels

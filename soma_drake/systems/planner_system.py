@@ -110,6 +110,8 @@ TARGET_MODES = ("given", "observe")
 #: With `relook`, up to this many close-ups where the overview is unsure join the overview
 #: in one fused set (TriggeredPerception keeps 8 views by default); more: every block's
 #: close-up, without the overview.
+#: How many routed joint moves `_leave_view` may retrace.
+_MAX_RETRACE = 8
 _MAX_UNSURE_CLOSEUPS = 7
 #: The error a tip move ("plow") leaves for RECOVER: where the block fell, a fresh survey finds.
 _TIPPED = "pushed over: where it lies now is for a fresh survey"
@@ -168,10 +170,10 @@ class _State(_Immutable):
     detections: Detections | None = None  # what the survey saw
     looked: int = -1  # the move (index) whose block was looked at again (relook)
     at_view: bool = False  # the arm ended the survey at a camera pose (relook: the first look goes from there)
-    # The joints the last routed joint moves came by, newest first (from their end back to
-    # their start), and `at_view` at their start: `_leave_view` can retrace them.
+    # The routed joint moves, newest last: (goal joints, the joints they came by from their
+    # end back to their start); `_leave_view` retraces them in turn while each starts where
+    # the one after it ended (a chain of camera moves since the arm left home).
     route_back: tuple = ()
-    route_back_view: bool = False
     look_phase: str = ""
     check_phase: str = ""  # depth VERIFY: "", "wait", "still", "wait_again"
     final_phase: str = ""  # depth: the final look at the whole build: "", "still", "wait", "done"
@@ -572,9 +574,9 @@ class PlannerSystem(LeafSystem):
                 motions = self._joint_moves(s.end, route, label, gripper, kind)
                 try:
                     back = tuple(np.asarray(q_, float).copy() for q_ in reversed([s.end.q] + route[:-1]))
+                    chain = (s.route_back + ((np.asarray(q, float).copy(), back),))[-_MAX_RETRACE:]
                     return self._hand_over(dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w,
-                                                      route_back=back, route_back_view=s.at_view),
-                                           motions, scene or {}, t)
+                                                      route_back=chain), motions, scene or {}, t)
                 except PlanningError as e:
                     first = first or e
         if first is None:
@@ -840,24 +842,27 @@ class PlannerSystem(LeafSystem):
         """From a camera pose (`at_view`: the survey's last, or a close-up look): a routed move
         home first, where the moves' transits start from (see `_survey_done`). Where every
         route home would fold the wrist into the forearm (the 1-DOF gripper's close-up
-        poses), the arm retraces the joint moves that brought it (verified again over the
-        scene now) to where it stood before, and goes home from there if that was a camera
-        pose too. (`label`, `kind`, `gripper`: of the moves home, see `_route`.)"""
+        poses), the arm retraces the routed joint moves that brought it (verified again over
+        the scene now), one at a time, trying the way home again from where each started,
+        until it is home. (`label`, `kind`, `gripper`: of the moves home, see `_route`.)"""
         if not s.at_view:
             return s
         s = dc.replace(s, at_view=False)
-        try:
-            return self._route(s, [self.mm.q_home], label, t, scene, gripper, kind)
-        except PlanningError as e:
-            if not s.route_back:
-                raise
-            log.info("planner: from the camera pose no route home (%s): the way it came, back", e)
-        w = time.perf_counter()
-        motions = self._joint_moves(s.end, s.route_back, "back from the view", kind=kind)
-        was_view = s.route_back_view
-        s = self._hand_over(dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w, route_back=()),
-                            motions, scene, t)
-        return self._route(s, [self.mm.q_home], label, t, scene, gripper, kind) if was_view else s
+        chain = s.route_back
+        while True:
+            try:
+                return self._route(s, [self.mm.q_home], label, t, scene, gripper, kind)
+            except PlanningError as e:
+                if not chain or np.abs(chain[-1][0] - np.asarray(s.end.q, float)).max() > 1e-6:
+                    raise  # nothing to retrace from here: the last routed move did not end here
+                log.info("planner: no route home (%s): the way the arm came, back", e)
+            (_, back), chain = chain[-1], chain[:-1]
+            w = time.perf_counter()
+            motions = self._joint_moves(s.end, back, "back from the view", kind=kind)
+            s = self._hand_over(dc.replace(s, motion_s=s.motion_s + time.perf_counter() - w, route_back=chain),
+                                motions, scene, t)
+            if np.abs(np.asarray(s.end.q, float) - self.mm.q_home).max() < 1e-6:
+                return s
 
     def _in_build_area(self, s: _State, X_TB: np.ndarray, margin: float | None = None) -> bool:
         """True when a block at X_TB lies over the target's footprint grown by `margin`

@@ -284,3 +284,60 @@ def test_the_push_is_timed_and_checked_over_the_other_blocks(tip):
     np.testing.assert_allclose(motion.q.value(0.0).ravel(), scenario.arm_initial_q(), atol=1e-9)
     with pytest.raises(CollisionError):
         mm.verify([motion], scene)
+
+
+def _standing_on_two_edges(piece, turn_deg):
+    """X_TB of `piece` (a flat one) stood on its side (its plane vertical, the world's x-z) and
+    turned `turn_deg` in that plane, lowered onto the table: it rests on its lowest edges."""
+    from soma_drake.core.poses import make_transform
+
+    a = math.radians(turn_deg)
+    Rx = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0.0]])  # body y up: the plane x-z
+    Ry = np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
+    X = make_transform(Ry @ Rx, np.array([0.45, 0.1, 0.0]))
+    from soma_drake.core.righting import _corners_T
+    X[2, 3] -= _corners_T(piece, X, UNIT)[:, 2].min()
+    return X
+
+
+def test_a_plate_standing_on_two_edges_is_pushed_across_its_thickness():
+    """A T knocked onto its side and turned 45 deg in its plane rests on two cube edges (a
+    campaign's 1-DOF stair, seed 2: pushed in its plane it slid and stayed tilted, twice). The
+    push goes across its thickness, where its centre of mass is nearest the support's edge;
+    judged by the support geometry itself: that heading needs the least tipping force."""
+    from soma_drake.core.righting import _corners_T, _easiest_tip
+
+    T = SOMA["T"]
+    X = _standing_on_two_edges(T, 135.0)  # the crossbar up one way, the stem down the other
+    P = _corners_T(T, X, UNIT)
+    low = P[P[:, 2] < P[:, 2].min() + 0.002]
+    assert len(low) == 4 and np.ptp(low[:, 0]) > UNIT  # two edges, apart along x
+    c = (X[:3, :3] @ np.mean([(np.asarray(q, float) + 0.5) * UNIT for q in T.cells], axis=0)) + X[:3, 3]
+    a = _easiest_tip(P, c)
+    assert abs(math.sin(a)) > 0.99  # across the plane (world y), not along it (x)
+    # An independent check: the least distance from the centre of mass to the support's edge,
+    # over headings, by brute force on the support rectangle's sides.
+    margins = {h: max((q[:2] - c[:2]) @ np.array([math.cos(h), math.sin(h)]) for q in low)
+               for h in np.radians(np.arange(0, 360, 5))}
+    assert margins[min(margins, key=margins.get)] == pytest.approx(
+        max((q[:2] - c[:2]) @ np.array([math.cos(a), math.sin(a)]) for q in low), abs=1e-6)
+    move = push_over(T, X, UNIT, gripper_config("1dof"))
+    d = np.asarray(move.release_X_TG)[:2, 3] - np.asarray(move.pickup_X_TG)[:2, 3]
+    assert abs(d[1]) > 5 * abs(d[0])  # the push itself goes across
+
+
+def test_a_block_leaning_over_an_edge_is_pushed_the_way_it_leans():
+    from soma_drake.core.righting import _corners_T, _easiest_tip
+
+    L = SOMA["L"]
+    X = _standing_on_two_edges(L, 0.0)  # the L on its side, flat on the table along x-z
+    from soma_drake.core.poses import make_transform
+    tilt = make_transform(np.array([[math.cos(0.3), 0, math.sin(0.3)], [0, 1, 0],
+                                    [-math.sin(0.3), 0, math.cos(0.3)]]), np.zeros(3))
+    X = tilt @ X
+    X[2, 3] -= _corners_T(L, X, UNIT)[:, 2].min()
+    P = _corners_T(L, X, UNIT)
+    c = (X[:3, :3] @ np.mean([(np.asarray(q, float) + 0.5) * UNIT for q in L.cells], axis=0)) + X[:3, 3]
+    a = _easiest_tip(P, c)
+    top = P[int(np.argmax(P[:, 2]))][:2] - c[:2]
+    assert np.array([math.cos(a), math.sin(a)]) @ (top / np.linalg.norm(top)) > 0.7  # the way it leans

@@ -318,6 +318,21 @@ def press_over(piece: Piece, X_TB: np.ndarray, unit: float, gripper: GripperConf
     raise PlanningError(f"press {piece.name} over: no overhanging point with a free landing to press it down at")
 
 
+def _easiest_tip(P: np.ndarray, c: np.ndarray, n: int = 72) -> float:
+    """The heading (rad) in which a block with corners P (k, 3) and centre of mass c tips over
+    at the least push: the one in which the centre of mass lies nearest the edge of its
+    support (the hull of its lowest corners) it would turn about, so the tipping torque
+    needs the smallest force against the block's weight. A block leaning over an edge tips
+    the way it leans; a plate standing on an edge (a T knocked onto its side and turned
+    45 deg in its plane, resting on two cube edges) tips across its thickness, where a push
+    in its plane only slides it."""
+    low = P[P[:, 2] < P[:, 2].min() + 0.002][:, :2] - c[:2]
+    a = np.arange(n) * (2 * math.pi / n)
+    d = np.stack([np.cos(a), np.sin(a)], axis=1)
+    reach = (low @ d.T).max(axis=0)  # how far the support extends past c in each heading
+    return float(a[int(np.argmin(reach + 1e-9 * np.arange(n)))])
+
+
 def push_over(piece: Piece, X_TB: np.ndarray, unit: float, gripper: GripperConfig,
               others: list[tuple[Piece, np.ndarray]] = (), keep_out: list[np.ndarray] = (),
               reach: ReachArea = DEFAULT_REACH) -> Move:
@@ -325,7 +340,8 @@ def push_over(piece: Piece, X_TB: np.ndarray, unit: float, gripper: GripperConfi
     (vertical, y_G along the push) goes down beside the block at `pickup_X_TG`, moves
     horizontally to `release_X_TG`, and rises. The push is at 0.6 of the block's height
     (above its centre of mass, so that it tips; higher when the palm would not pass over
-    the block), along the way it leans first, else turned
+    the block), first in the heading it tips over most easily (`_easiest_tip`: for a block
+    leaning over an edge, the way it leans), else turned
     by up to 90 deg either way, else against it: the first direction whose path and landing
     (the block's size past the end) keep `PUSH_CLEARANCE` from the `others` (piece, X_TB),
     stay out of the `keep_out` convex polygons ((k, 2) in T: the build area) and inside
@@ -340,10 +356,7 @@ def push_over(piece: Piece, X_TB: np.ndarray, unit: float, gripper: GripperConfi
     h = max(0.6 * top, top - palm + 0.003, gripper.pad_height / 2 + 0.003)
     if h > top - 0.006:
         raise PlanningError(f"push {piece.name} over: it stands {1e3 * top:.0f} mm high, too low for the fingers")
-    lean = P[int(np.argmax(P[:, 2]))][:2] - c[:2]
-    if np.linalg.norm(lean) < 1e-4:
-        lean = np.array([1.0, 0.0])
-    a0 = math.atan2(lean[1], lean[0])
+    a0 = _easiest_tip(P, c)
     size = float(np.ptp(P[:, :2], axis=0).max())
     half_fingers = gripper.min_opening / 2 + gripper.finger_thickness + gripper.pad_thickness
     other_pts = [(_corners_T(q, X, unit)[:, :2]) for q, X in others]

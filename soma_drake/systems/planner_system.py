@@ -189,6 +189,7 @@ class _State(_Immutable):
     recoveries: tuple = ()  # dicts
     attempts: tuple = ()  # (piece, recoveries of it)
     tipped: str = ""  # the piece a tip move ("plow") just pushed over, until RECOVER has counted
+    tip_tries: tuple = ()  # (piece, "press" or "push") of every tip move made
     error: str = ""
     shape: Shape | None = None  # the target observed (None: the given one)
     target: dict | None = None  # what OBSERVE_TARGET saw (report.json's "target")
@@ -779,7 +780,10 @@ class PlannerSystem(LeafSystem):
                         for b in layout.blocks if b.piece != p]
                 keep_out = [target_footprint(layout, extent, margin=self.unit / 2)]
                 errors = [str(e)]
-                for tip in (press_over, push_over):
+                # A press first (a push slides a block resting on a corner), unless one was
+                # tried already and left it tilted: then the kind tried fewer times first.
+                tries = [sum(1 for q, verb in s.tip_tries if q == p and verb == v) for v in ("press", "push")]
+                for tip in ((press_over, push_over) if tries[0] <= tries[1] else (push_over, press_over)):
                     try:
                         m = tip(self.pieces[p], X, self.unit, self.gripper, near, keep_out)
                         break
@@ -980,7 +984,8 @@ class PlannerSystem(LeafSystem):
         if self.perception == "depth" and move is None:
             return self._final_look(context, s, t)
         if move.kind == "plow":  # where the block fell is for a fresh survey
-            s = dc.replace(s, current=None, located=tuple((p, X) for p, X in s.located if p != move.piece))
+            s = dc.replace(s, current=None, located=tuple((p, X) for p, X in s.located if p != move.piece),
+                           tip_tries=s.tip_tries + ((move.piece, _tip_verb(move)),))
             if s.plan is None:
                 return self._go(s, "SURVEY_BLOCKS", t, f"{move.piece} pushed over: a fresh survey", survey=None,
                                 survey_phase="")

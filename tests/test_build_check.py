@@ -145,3 +145,23 @@ def test_a_block_in_place_is_located_where_it_is(build):
     placed, last, poses = build
     fit = locate_block(_view(placed, poses["oblique"], 6), SOMA, placed, last, U)
     assert math.hypot(*fit.offset[:2]) < 0.0005 and abs(fit.offset[2]) < math.radians(0.5), fit.describe()
+
+
+@pytest.mark.parametrize("pose", ["above", "oblique"])
+def test_a_block_nudged_past_the_default_search_is_located_by_the_wide_one(build, pose):
+    """A nudge of the random faults' size (here 13 mm and 12 deg, the campaign's seed 4, which
+    failed two trials: the default search reaches 8 mm / 4 deg) is outside the default fit's
+    reach, and the wide search finds it, to inside the placement tolerance."""
+    from soma_drake.core.partial_build import pose_error
+    from soma_drake.perception.build_locate import WIDE_LOCATE, locate_block
+
+    placed, last, poses = build
+    truth = _moved(placed, last, dx=-0.0035, dy=0.0128, dyaw=0.208)
+    view = _view(truth, poses[pose], 5)
+    centre = (SOMA[last].cells_array + 0.5).mean(axis=0) * U
+    near = locate_block(view, SOMA, placed, last, U)
+    assert check_build(view, SOMA, {**placed, last: near.X_TB}, U).verdict(last) != "ok"
+    fit = locate_block(view, SOMA, placed, last, U, WIDE_LOCATE)
+    dist, angle = pose_error(truth[last], fit.X_TB, centre)
+    assert dist < 0.0008 and angle < math.radians(1.0), (fit.describe(), dist, math.degrees(angle))
+    assert check_build(view, SOMA, {**placed, last: fit.X_TB}, U).verdict(last) == "ok"

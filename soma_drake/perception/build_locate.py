@@ -45,6 +45,13 @@ class LocateConfig:
     min_probe_gain: float = 8.0         # px-equivalents of cap^2 a probe must cost to count as seen
 
 
+#: The search for a block moved farther than the default's 8 mm / 4 deg (a nudge of up to
+#: 2 cm and 0.3 rad, `station.faults.random_fault`): 25 mm and 20 deg each way, from a 4 mm /
+#: 4 deg grid. The closed loop tries it when the default fit does not explain the view.
+WIDE_LOCATE = LocateConfig(search=0.025, yaw_search=math.radians(20.0), coarse_step=0.004,
+                           coarse_yaw_step=math.radians(4.0), margin=0.03)
+
+
 @dc.dataclass(frozen=True)
 class LocatedBlock:
     """The fit of one block: its pose in T, the move from the believed pose (about the
@@ -128,7 +135,11 @@ def locate_block(view: View, pieces: Mapping[str, Piece], scene: Mapping[str, np
         return best[1]
 
     x = grid((0.0, 0.0, 0.0), cfg.search, cfg.coarse_step, cfg.yaw_search, cfg.coarse_yaw_step, cfg.stride)
-    x = grid(x, cfg.coarse_step, 0.0005, cfg.coarse_yaw_step / 2, math.radians(0.5), 1)
+    step, yaw_step = cfg.coarse_step, cfg.coarse_yaw_step
+    while step > 0.0021:  # a wide search (`WIDE_LOCATE`): halve the grid about the best to 2 mm
+        x = grid(x, step, step / 2, yaw_step, yaw_step / 2, cfg.stride)
+        step, yaw_step = step / 2, yaw_step / 2
+    x = grid(x, step, 0.0005, yaw_step / 2, math.radians(0.5), 1)
     x = grid(x, 0.0004, 0.0002, math.radians(0.25), math.radians(0.25), 1)
     c_best = cost(*x)
     c_believed = cost(0.0, 0.0, 0.0)
@@ -147,4 +158,4 @@ def locate_block(view: View, pieces: Mapping[str, Piece], scene: Mapping[str, np
                         c_believed, c_best, int(np.count_nonzero(by_stride[1][3])))
 
 
-__all__ = ["LocateConfig", "LocatedBlock", "locate_block"]
+__all__ = ["LocateConfig", "LocatedBlock", "WIDE_LOCATE", "locate_block"]

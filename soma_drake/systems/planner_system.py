@@ -1148,7 +1148,7 @@ class PlannerSystem(LeafSystem):
         once the ones before it are located (its "wrong" was a moved neighbour's pixels),
         counts as located there. Returns (piece -> X_TB located, the fits for the record)."""
         from soma_drake.perception.build_check import check_build
-        from soma_drake.perception.build_locate import locate_block
+        from soma_drake.perception.build_locate import WIDE_LOCATE, locate_block
 
         found, fits, believed = {}, [], dict(believed)
         for p in wrong:
@@ -1157,11 +1157,15 @@ class PlannerSystem(LeafSystem):
                              "explains_view": True})
                 found[p] = believed[p]
                 continue
-            fit = locate_block(view, self.pieces, {**loose, **believed}, p, self.unit)
-            again = check_build(view, self.pieces, {**believed, p: fit.X_TB}, self.unit, context=loose)
-            ok = fit.improved and again.verdict(p) == "ok"
+            for config in (None, WIDE_LOCATE):  # 8 mm / 4 deg about the belief, then 25 mm / 20 deg
+                fit = locate_block(view, self.pieces, {**loose, **believed}, p, self.unit, config)
+                again = check_build(view, self.pieces, {**believed, p: fit.X_TB}, self.unit, context=loose)
+                ok = fit.improved and again.verdict(p) == "ok"
+                if ok:
+                    break
             fits.append({"piece": p, "offset": list(fit.offset), "observable": list(fit.observable),
-                         "cost_believed": fit.cost_believed, "cost": fit.cost, "explains_view": ok})
+                         "cost_believed": fit.cost_believed, "cost": fit.cost, "explains_view": ok,
+                         "wide": config is not None})
             if ok:
                 found[p] = fit.X_TB
                 believed[p] = fit.X_TB

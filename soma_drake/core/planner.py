@@ -560,33 +560,32 @@ def plan_assembly(shape: Shape, layout: Layout, gripper: GripperConfig | str = "
                               wrist_radius=wrist_radius)
 
         spots = spots_for(len(flagged) + 1)
-        free = list(spots)  # block i tries spot i first, then the others still free, then more
+        taken: list = []  # each flagged block tries the spots not taken in order, then more
         index = {n: i for i, n in enumerate(pieces.names)}
         for b in flagged:
             others = [(index[o.piece], pieces[o.piece], o) for o in current.blocks if o.piece != b.piece]
             on_table = sum(1 << index[o.piece] for o in current.blocks if o.piece != b.piece)
-            found, tried, error = None, 0, None
-            while found is None:
-                if tried == len(free):  # every spot so far refused: the next one out (a put-down
-                    try:                 # or its pickup blocked near one spot may be free at another)
-                        more = spots_for(len(spots) + 1)
+            error, tried = None, 0
+            for i in itertools.count():
+                if i == len(spots):  # every spot so far refused: the next one out (a put-down
+                    try:             # or its pickup blocked near one spot may be free at another)
+                        spots = spots_for(len(spots) + 1)
                     except PlanningError:
                         raise error from None
-                    spots = more
-                    free.append(more[-1])
+                if spots[i] in taken:
+                    continue
                 try:
-                    found = free[tried], *plan_preposition(planner, pieces[b.piece], b, free[tried],
-                                                           Neighbours(others, layout.unit), on_table)
+                    cand, pose = plan_preposition(planner, pieces[b.piece], b, spots[i],
+                                                  Neighbours(others, layout.unit), on_table)
+                    break
                 except PlanningError as e:
-                    error = error or e
-                    tried += 1
+                    error, tried = error or e, tried + 1
                     if tried >= MAX_PREPOSITION_SPOTS:
                         raise error from None
-            spot, cand, pose = found
-            free.remove(spot)
+            taken.append(spots[i])
             pre_moves.append(_move(cand, "preposition", release_pose=pose))
             current = current.with_block(pose)
-        regrasp_spot = free[0]  # one more spot than flagged blocks, each took one
+        regrasp_spot = next(sp for sp in spots if sp not in taken)  # one spot more than flagged blocks
     else:
         def regrasp_spot():
             return find_spots(layout, shape.extent, reach, 1, pieces, wrist_reach=wrist_reach,

@@ -110,9 +110,9 @@ TARGET_MODES = ("given", "observe")
 #: With `relook`, up to this many close-ups where the overview is unsure join the overview
 #: in one fused set (TriggeredPerception keeps 8 views by default); more: every block's
 #: close-up, without the overview.
+_MAX_UNSURE_CLOSEUPS = 7
 #: How many routed joint moves `_leave_view` may retrace.
 _MAX_RETRACE = 8
-_MAX_UNSURE_CLOSEUPS = 7
 #: The error a tip move ("plow") leaves for RECOVER: where the block fell, a fresh survey finds.
 _TIPPED = "pushed over: where it lies now is for a fresh survey"
 
@@ -189,7 +189,6 @@ class _State(_Immutable):
     recoveries: tuple = ()  # dicts
     attempts: tuple = ()  # (piece, recoveries of it)
     tipped: str = ""  # the piece a tip move ("plow") just pushed over, until RECOVER has counted
-    tip_tries: tuple = ()  # (piece, "press" or "push") of every tip move made
     error: str = ""
     shape: Shape | None = None  # the target observed (None: the given one)
     target: dict | None = None  # what OBSERVE_TARGET saw (report.json's "target")
@@ -782,7 +781,8 @@ class PlannerSystem(LeafSystem):
                 errors = [str(e)]
                 # A press first (a push slides a block resting on a corner), unless one was
                 # tried already and left it tilted: then the kind tried fewer times first.
-                tries = [sum(1 for q, verb in s.tip_tries if q == p and verb == v) for v in ("press", "push")]
+                verbs = [_tip_verb(m) for m in s.made if m.kind == "plow" and m.piece == p]
+                tries = [verbs.count("press"), verbs.count("push")]
                 for tip in ((press_over, push_over) if tries[0] <= tries[1] else (push_over, press_over)):
                     try:
                         m = tip(self.pieces[p], X, self.unit, self.gripper, near, keep_out)
@@ -984,8 +984,7 @@ class PlannerSystem(LeafSystem):
         if self.perception == "depth" and move is None:
             return self._final_look(context, s, t)
         if move.kind == "plow":  # where the block fell is for a fresh survey
-            s = dc.replace(s, current=None, located=tuple((p, X) for p, X in s.located if p != move.piece),
-                           tip_tries=s.tip_tries + ((move.piece, _tip_verb(move)),))
+            s = dc.replace(s, current=None, located=tuple((p, X) for p, X in s.located if p != move.piece))
             if s.plan is None:
                 return self._go(s, "SURVEY_BLOCKS", t, f"{move.piece} pushed over: a fresh survey", survey=None,
                                 survey_phase="")

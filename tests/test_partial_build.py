@@ -83,6 +83,64 @@ def test_a_block_moved_on_the_table_is_picked_where_it_lies_now(cube_plan):
     check_plan(whole)
 
 
+@pytest.mark.parametrize("shape, gripper, seed", [("cube", "2dof", 2), ("cube", "1dof", 2), ("stair", "2dof", 0),
+                                                  ("pyramid", "2dof", 0)])
+def test_a_block_lying_inside_the_build_area_is_cleared_before_anything_is_placed(shape, gripper, seed):
+    """The plan's last block knocked into the middle of the empty build area: it cannot be
+    placed first, so it is put down on a free spot before any placement (without that rule
+    `plan_rest` found no plan here: its grasp tests do not test a release into the build
+    against the blocks on the table). The independent checker replays the rest on the table
+    with the block where it was knocked to."""
+    from soma_drake.core.layout import BlockPose, near_target
+
+    plan = plan_assembly(library_shape(shape), random_layout(SOMA, seed=seed), gripper)
+    last = plan.sequence[-1]
+    lay = plan.layout
+    knocked = BlockPose(last, lay.block(last).label, lay.target_x + 0.004, lay.target_y - 0.006, lay.target_yaw + 0.2)
+    table = lay.with_block(knocked)
+    assert near_target(table, plan.shape) == [last]
+    rest = plan_rest(plan, (), table)
+    assert (rest[0].kind, rest[0].piece) == ("preposition", last)
+    assert near_target(table.with_block(rest[0].release_pose), plan.shape) == []  # out of the way
+    assert sorted(m.piece for m in rest if m.kind == "place") == sorted(plan.sequence)
+    check_plan(dc.replace(plan, layout=table, moves=rest,
+                          sequence=tuple(m.piece for m in rest if m.kind == "place")))
+
+
+@pytest.mark.parametrize("shape, gripper, seed, d, turn", [
+    ("cube", "2dof", 1, (0.0038, 0.0122), 0.263),
+    ("stair", "2dof", 3, (0.0027, 0.0185), 0.074),
+    ("apartment", "1dof", 1, (0.0039, -0.0195), -0.009),
+    ("pyramid", "1dof", 1, (-0.0074, 0.0169), 0.005)])
+def test_a_first_block_nudged_out_of_its_place_is_moved_before_any_other(shape, gripper, seed, d, turn):
+    """The plan's first placed block nudged (slid and turned on the table) off its place
+    before anything else is built: it lies in the build area, so it is the first to move --
+    straight into its place where a grasp allows, else onto a free spot first (the 1-DOF
+    pyramid: no order finished the build with it lying there) -- and the rest replays in
+    the independent checker on that table."""
+    from soma_drake.core.layout import near_target
+
+    plan = plan_assembly(library_shape(shape), random_layout(SOMA, seed=seed), gripper)
+    table = plan.layout
+    k = next(i for i, m in enumerate(plan.moves) if m.kind == "place")
+    for m in plan.moves[:k]:  # pre-positioned blocks lie on their spots
+        table = table.with_block(m.release_pose)
+    first = plan.moves[k]
+    piece = SOMA[first.piece]
+    X = np.array(first.release_X_TB, float)
+    c = X[:3, :3] @ ((piece.cells_array + 0.5).mean(axis=0) * UNIT) + X[:3, 3]
+    R = rot_z(turn)
+    X_now = X.copy()
+    X_now[:3, :3] = R @ X[:3, :3]
+    X_now[:3, 3] = R @ (X[:3, 3] - c) + c + [d[0], d[1], 0.0]
+    table = table.with_block(table_pose(piece, X_now, UNIT))
+    assert near_target(table, plan.shape) == [first.piece]
+    rest = plan_rest(plan, (), table)
+    assert rest[0].piece == first.piece
+    assert sorted(m.piece for m in rest if m.kind == "place") == sorted(plan.sequence)
+    check_plan(dc.replace(plan, layout=table, moves=rest, sequence=tuple(m.piece for m in rest if m.kind == "place")))
+
+
 def test_misplaced_block_is_replaced_with_its_release_grasp(cube_plan):
     from soma_drake.core.grippers import gripper_config
 

@@ -388,7 +388,6 @@ def validate_layout(layout: Layout, shape, *, reach: ReachArea = DEFAULT_REACH,
     if not reach.contains(target):
         raise LayoutError(f"target area of {shape.name!r} at ({layout.target_x:.3f}, {layout.target_y:.3f}) "
                           f"is out of reach ({reach})")
-    target_c, target_r = _bounding_circle(target)
     feet = []
     for b in layout.blocks:
         piece = pieces[b.piece]
@@ -396,16 +395,34 @@ def validate_layout(layout: Layout, shape, *, reach: ReachArea = DEFAULT_REACH,
         foot = block_footprint(piece, b, layout.unit)
         if not reach.contains(foot):
             raise LayoutError(f"block {b.piece} at ({b.x:.3f}, {b.y:.3f}) is out of reach")
+        feet.append((b, piece, foot))
+    near = near_target(layout, shape, margin)
+    if near:
+        b = layout.block(near[0])
+        raise LayoutError(f"block {b.piece} at ({b.x:.3f}, {b.y:.3f}) lies within {margin:.3f} m "
+                          f"of the target area")
+    _check_overlaps(feet, layout.unit)
+
+
+def near_target(layout: Layout, shape, margin: float | None = None) -> list[str]:
+    """The pieces of `layout`'s blocks whose footprints come within `margin` (default one
+    unit, the room the fingers need) of `shape`'s target area, or overlap it: blocks a
+    plan must not leave where they lie (`validate_layout` refuses them; a re-plan from a
+    partial build moves them first, `partial_build.plan_rest`)."""
+    margin = layout.unit if margin is None else margin
+    target = target_footprint(layout, shape.extent)
+    target_c, target_r = _bounding_circle(target)
+    out = []
+    for b in layout.blocks:
+        foot = block_footprint(shape.pieces[b.piece], b, layout.unit)
         c, r = _bounding_circle(foot)
         # Bounding circles farther apart than the margin: no polygon test needed.
         if math.hypot(c[0] - target_c[0], c[1] - target_c[1]) - r - target_r < margin - 1e-9:
             # polygon_distance is 0 for overlapping polygons, so with a positive margin
             # it also catches an overlap.
             if polygon_distance(foot, target) < margin - 1e-9 or (margin <= 0 and _convex_overlap(foot, target)):
-                raise LayoutError(f"block {b.piece} at ({b.x:.3f}, {b.y:.3f}) lies within {margin:.3f} m "
-                                  f"of the target area")
-        feet.append((b, piece, foot))
-    _check_overlaps(feet, layout.unit)
+                out.append(b.piece)
+    return out
 
 
 def _check_block_names(layout: Layout, pieces: PieceSet, what: str) -> None:

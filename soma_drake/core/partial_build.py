@@ -25,7 +25,7 @@ import numpy as np
 
 from soma_drake.core.grasps import DEFAULT_WEIGHTS, CostWeights, MovePlanner
 from soma_drake.core.grippers import GripperConfig, gripper_config
-from soma_drake.core.layout import DEFAULT_REACH, BlockPose, Layout, ReachArea
+from soma_drake.core.layout import DEFAULT_REACH, BlockPose, Layout, ReachArea, near_target
 from soma_drake.core.plan import AssemblyPlan, Move
 from soma_drake.core.regrasp import find_spots
 from soma_drake.errors import PlanningError
@@ -196,8 +196,15 @@ def plan_rest(plan: AssemblyPlan, placed: Sequence[str], layout: Layout, gripper
     as they lie now, the plan's build area) has them: the cheapest order (uniform-cost
     search over the builds containing `placed`, only builds the shape can be finished
     from), a direct move where one is free of the placed cells and the table blocks,
-    else a re-grasp via a free spot. PlanningError when no order finishes it."""
-    from soma_drake.core.planner import _Context, _graph, _move  # the planner's own grasp tests
+    else a re-grasp via a free spot. PlanningError when no order finishes it.
+
+    A loose block lying in the build area, or within a unit of it (`layout.near_target`:
+    one nudged or knocked out of its place, where a plan for a fresh layout would never
+    find one), is moved before any other: placed first where the build allows it from
+    where it lies, else first cleared -- picked and put down on a free spot, a
+    "preposition" move (the paper's plowing of blocks away from the build, §7.2, done
+    with a grasp) -- and then planned from there like any loose block."""
+    from soma_drake.core.planner import _Context, _graph, _move, preposition_moves  # the planner's own grasp tests
 
     shape = plan.shape
     pieces = shape.pieces
@@ -222,17 +229,38 @@ def plan_rest(plan: AssemblyPlan, placed: Sequence[str], layout: Layout, gripper
                     plan.layout.target_yaw, plan.layout.unit)
     wrist_reach = g.lateral_reach if not g.can_tilt else 0.0
 
+    def spots_for(count):
+        return find_spots(layout, shape.extent, reach, count, pieces, wrist_reach=wrist_reach)
+
     def spot():
-        spots = find_spots(layout, shape.extent, reach, 1, pieces, wrist_reach=wrist_reach)
+        spots = spots_for(1)
         return spots[0] if spots else None
 
     ctx = _Context(shape, layout, MovePlanner(g, weights, layout.unit), spot, weights)
     graph = _graph(shape, placements)
-    full = graph.full
     start = sum(1 << order.index(p) for p in placed)
     if start and not graph.can_finish(start):
         raise PlanningError(f"partial build: no order of {', '.join(rest)} finishes {shape.name!r} from the "
                             f"build of {', '.join(placed)}")
+    near = near_target(layout, shape)
+    steps = _cheapest_order(ctx, graph, placements, start, first=sum(1 << order.index(p) for p in near))
+    if steps is not None:
+        return tuple(_moves(ctx, placements, steps, _move))
+    if near:  # cleared onto free spots first, then the rest planned with them there
+        clear, layout, _, _ = preposition_moves(ctx.planner, pieces, layout, [layout.block(p) for p in near],
+                                                spots_for, build=ctx.build, occupied=graph.occupied(start))
+        return tuple(clear) + plan_rest(plan, placed, layout, g, weights=weights, reach=reach)
+    raise PlanningError(f"partial build: no free grasp finishes {shape.name!r} from the build of "
+                        f"{', '.join(placed) or 'nothing'} with {', '.join(rest)} where they lie now, with the "
+                        f"{g.name} gripper")
+
+
+def _cheapest_order(ctx, graph, placements, start: int, first: int = 0):
+    """The cheapest steps [(placement index, ("direct", candidate) | ("regrasp", (c1, c2)))]
+    from the build `start` to the full shape (uniform-cost search), the pieces of the mask
+    `first` before any other; None when there is none."""
+    weights = ctx.weights
+    full = graph.full
     best = {start: 0.0}
     parent: dict[int, tuple] = {}
     tie = itertools.count()
@@ -247,9 +275,11 @@ def plan_rest(plan: AssemblyPlan, placed: Sequence[str], layout: Layout, gripper
                 prev, i, choice = parent[build]
                 steps.append((i, choice))
                 build = prev
-            return tuple(_moves(ctx, placements, reversed(steps), _move))
+            return steps[::-1]
         occ = graph.occupied(build)
         for i in graph.viable_next(build):
+            if first & ~build and not first >> i & 1:
+                continue  # a block lying in the build area goes first
             on_table = full & ~build & ~(1 << i)
             nb = build | 1 << i
             c = next((c for c in ctx.direct(placements[i]) if c.free(occ, on_table)), None)
@@ -265,9 +295,7 @@ def plan_rest(plan: AssemblyPlan, placed: Sequence[str], layout: Layout, gripper
                 best[nb] = cost + step_cost
                 parent[nb] = (build, i, step)
                 heapq.heappush(heap, (cost + step_cost, next(tie), nb))
-    raise PlanningError(f"partial build: no free grasp finishes {shape.name!r} from the build of "
-                        f"{', '.join(placed) or 'nothing'} with {', '.join(rest)} where they lie now, with the "
-                        f"{g.name} gripper")
+    return None
 
 
 def _moves(ctx, placements, steps, make_move):
@@ -291,12 +319,14 @@ class Recovery:
     checks: tuple[PlacementCheck, ...]
     moves: tuple[Move, ...]
     taken_out: tuple[str, ...] = ()  # onto table spots, planned from there
+    moved_first: tuple[str, ...] = ()  # loose blocks lying in the build area (`plan_rest`)
 
     def describe(self) -> str:
         bad = ", ".join(c.describe() for c in self.checks if not c.ok)
         out = f"; take out {', '.join(self.taken_out)}" if self.taken_out else ""
+        first = f"; {', '.join(self.moved_first)} lying in the build area moved first" if self.moved_first else ""
         return (f"kept {', '.join(self.kept) or 'none'}{out}; re-place {', '.join(self.replaced) or 'none'}"
-                f"{' (' + bad + ')' if bad else ''}; {len(self.moves)} moves to finish")
+                f"{' (' + bad + ')' if bad else ''}{first}; {len(self.moves)} moves to finish")
 
 
 def take_out_move(move: Move, X_TB_now: np.ndarray, spot, piece, unit: float,
@@ -393,7 +423,8 @@ def replan_from_partial(plan: AssemblyPlan, placed_now: Mapping[str, np.ndarray]
     in_build = tuple(p for p in placed_now if p not in out)
     rest = plan_rest(plan, in_build, layout, weights=weights, reach=reach)
     kept = tuple(c.piece for c in checks if c.ok and c.piece not in out)
-    return Recovery(kept, tuple(replaced), tuple(checks), tuple(moves) + rest, tuple(out_order))
+    near = tuple(p for p in near_target(layout, plan.shape) if p not in placed_now)
+    return Recovery(kept, tuple(replaced), tuple(checks), tuple(moves) + rest, tuple(out_order), near)
 
 
 __all__ = ["POSITION_TOLERANCE", "ANGLE_TOLERANCE", "PlacementCheck", "pose_error", "check_placement", "table_pose", "tilt_from_flat",

@@ -528,6 +528,49 @@ def _piece_bounds(ctx: _Context, graph: AssemblyGraph, placements: Sequence[Plac
     return lbs, floors
 
 
+def preposition_moves(planner: MovePlanner, pieces, layout: Layout, blocks: Sequence[BlockPose], spots_for, *,
+                      build: BuildArea | None = None, occupied: int = 0):
+    """The moves putting each of `blocks` (of `layout`) down on a free spot of its own, in
+    its cheapest stable, not upright orientation (`regrasp.plan_preposition`): paper §7.2's
+    pre-positioning, and the clearing of blocks a re-plan finds lying in the build area.
+    `spots_for(count)` gives `count` free spots (`regrasp.find_spots`, nearest first, one
+    more than the blocks); each block tries those not taken in order, then more (a put-down
+    or its pickup blocked near one spot may be free at another), up to
+    `MAX_PREPOSITION_SPOTS` refused. With `build` and `occupied` (bits of its cells that are
+    placed) the pickups are tested against a partial build too. Returns (moves, the layout
+    with the blocks on their spots, the spots, those taken); PlanningError when a block
+    finds no spot."""
+    spots = spots_for(len(blocks) + 1)
+    taken: list = []
+    moves: list[Move] = []
+    current = layout
+    index = {n: i for i, n in enumerate(pieces.names)}
+    for b in blocks:
+        others = [(index[o.piece], pieces[o.piece], o) for o in current.blocks if o.piece != b.piece]
+        on_table = sum(1 << index[o.piece] for o in current.blocks if o.piece != b.piece)
+        error, tried = None, 0
+        for i in itertools.count():
+            if i == len(spots):  # every spot so far refused: the next one out
+                try:
+                    spots = spots_for(len(spots) + 1)
+                except PlanningError:
+                    raise error from None
+            if spots[i] in taken:
+                continue
+            try:
+                cand, pose = plan_preposition(planner, pieces[b.piece], b, spots[i], Neighbours(others, layout.unit),
+                                              on_table, build=build, occupied=occupied)
+                break
+            except PlanningError as e:
+                error, tried = error or e, tried + 1
+                if tried >= MAX_PREPOSITION_SPOTS:
+                    raise error from None
+        taken.append(spots[i])
+        moves.append(_move(cand, "preposition", release_pose=pose))
+        current = current.with_block(pose)
+    return moves, current, spots, taken
+
+
 def plan_assembly(shape: Shape, layout: Layout, gripper: GripperConfig | str = "2dof", *,
                   strategy: str = "first", weights: CostWeights = DEFAULT_WEIGHTS,
                   reach: ReachArea = DEFAULT_REACH, analyze: bool = False,
@@ -552,41 +595,16 @@ def plan_assembly(shape: Shape, layout: Layout, gripper: GripperConfig | str = "
     # Spots where the lateral wrist holds every heading it can (the block's G within 1.5 units of its centre).
     wrist_radius = (g.wrist.lateral_wrist_reach - g.flange_height - g.wrist.d6 - 1.5 * layout.unit
                     if not g.can_tilt else math.inf)
-    pre_moves: list[Move] = []
-    current = layout
     if flagged:
         def spots_for(count):
             return find_spots(layout, shape.extent, reach, count, pieces, wrist_reach=wrist_reach,
                               wrist_radius=wrist_radius)
 
-        spots = spots_for(len(flagged) + 1)
-        taken: list = []  # each flagged block tries the spots not taken in order, then more
-        index = {n: i for i, n in enumerate(pieces.names)}
-        for b in flagged:
-            others = [(index[o.piece], pieces[o.piece], o) for o in current.blocks if o.piece != b.piece]
-            on_table = sum(1 << index[o.piece] for o in current.blocks if o.piece != b.piece)
-            error, tried = None, 0
-            for i in itertools.count():
-                if i == len(spots):  # every spot so far refused: the next one out (a put-down
-                    try:             # or its pickup blocked near one spot may be free at another)
-                        spots = spots_for(len(spots) + 1)
-                    except PlanningError:
-                        raise error from None
-                if spots[i] in taken:
-                    continue
-                try:
-                    cand, pose = plan_preposition(planner, pieces[b.piece], b, spots[i],
-                                                  Neighbours(others, layout.unit), on_table)
-                    break
-                except PlanningError as e:
-                    error, tried = error or e, tried + 1
-                    if tried >= MAX_PREPOSITION_SPOTS:
-                        raise error from None
-            taken.append(spots[i])
-            pre_moves.append(_move(cand, "preposition", release_pose=pose))
-            current = current.with_block(pose)
+        pre_moves, current, spots, taken = preposition_moves(planner, pieces, layout, flagged, spots_for)
         regrasp_spot = next(sp for sp in spots if sp not in taken)  # one spot more than flagged blocks
     else:
+        pre_moves, current = [], layout
+
         def regrasp_spot():
             return find_spots(layout, shape.extent, reach, 1, pieces, wrist_reach=wrist_reach,
                               wrist_radius=wrist_radius)[0]

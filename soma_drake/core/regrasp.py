@@ -199,9 +199,11 @@ def put_down_targets(piece: Piece, spot: Spot, unit: float) -> list[list[tuple[S
 
 
 def plan_preposition(planner: MovePlanner, piece: Piece, source: BlockPose, spot: Spot,
-                     neighbours: Neighbours, on_table: int) -> tuple[Candidate, BlockPose]:
+                     neighbours: Neighbours, on_table: int, build: BuildArea | None = None,
+                     occupied: int = 0) -> tuple[Candidate, BlockPose]:
     """The cheapest move of a flagged block onto `spot` in a stable, not upright
-    orientation, and the block's pose there. PlanningError when there is none.
+    orientation, and the block's pose there, free of the table blocks `on_table` and (with
+    `build`) of the cells `occupied` of a partial build. PlanningError when there is none.
 
     The block may lie at the spot's yaw or turned by 45 deg either way (the spot keeps
     room for any yaw): the arm holds a lateral wrist only in some headings
@@ -210,8 +212,8 @@ def plan_preposition(planner: MovePlanner, piece: Piece, source: BlockPose, spot
     best = None
     for yaws in put_down_targets(piece, spot, planner.unit):
         for at, mid in yaws:
-            for c in planner.grasps(piece, source, mid, neighbours):
-                if c.free(0, on_table):
+            for c in planner.grasps(piece, source, mid, neighbours, build):
+                if c.free(occupied, on_table):
                     if best is None or c.cost < best[0].cost:
                         best = (c, at)
                     break

@@ -25,8 +25,8 @@ Keys (SI units unless the name says otherwise; null where a figure was not measu
   plus whatever the caller passes in `extra` (scenario name, shape, gripper, seed, ...); the closed
   loop (`soma_drake.closed_loop`) passes:
     perception, planner_state, planner_error, state_timeline [{"t", "state", "note"}]
-    recoveries                 [{"t", "detected", "action", "replaced", "taken_out", "moves", "planning_ms",
-                               "piece", "where", "moves_made", "back_in_place_t_s", "duration_s",
+    recoveries                 [{"t", "detected", "action", "replaced", "taken_out", "moved_first", "moves",
+                               "planning_ms", "piece", "where", "moves_made", "back_in_place_t_s", "duration_s",
                                "restored_t_s", "restored_duration_s", "extra_motion_s"}]
                                (report.loop_split.recovery_entries)
     captures                   the wrist captures (depth): [{"serial", "name", "t_capture_s", "t_done_s",

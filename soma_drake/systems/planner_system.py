@@ -61,7 +61,8 @@ States (paper §4-§7 as a loop, issue 10):
                   found by a fresh survey); then re-plans the rest from the partial build
                   (`core.partial_build`): correct pieces kept, the first misplaced one
                   re-placed where it lies after the blocks placed later are taken out onto
-                  free spots, the loose ones planned from where they lie now; a block that
+                  free spots, the loose ones planned from where they lie now (one lying in
+                  the build area moved first, `plan_rest`); a block that
                   stays wrong after `max_recoveries_per_block` recoveries fails the run
   DONE / FAILED   the arm goes home; `status` says why a run failed
 
@@ -1225,7 +1226,8 @@ class PlannerSystem(LeafSystem):
                 (p, scene[p]) for p in s.placed if p not in rec.kept) + s.tilted
         action = (f"right {', '.join(tilted)} (put down on a face); " if tilted else "") + rec.describe()
         info = {"t": round(t, 4), "detected": s.error, "action": action, "replaced": list(rec.replaced),
-                "taken_out": list(rec.taken_out), "righted": list(tilted), "tilt_deg": _tilts(tilted),
+                "taken_out": list(rec.taken_out), "moved_first": list(rec.moved_first), "righted": list(tilted),
+                "tilt_deg": _tilts(tilted),
                 "moves": len(righting) + len(rec.moves),
                 "planning_ms": 1e3 * dt}
         queue = righting + rec.moves

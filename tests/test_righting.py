@@ -159,16 +159,22 @@ def _push_checks(piece, X, m, g):
     centres = np.array([X[:3, :3] @ ((np.asarray(c, float) + 0.5) * UNIT) + X[:3, 3] for c in piece.cells])
     c = centres.mean(axis=0)
     assert m.release_X_TG[:3, 3] @ d > c @ d  # past its centre
+    # The fingers (their boxes at x_G = finger_offset: off the wrist axis on the 1-DOF gripper)
+    # go through the centre of mass, not the wrist axis.
+    F0 = m.pickup_X_TG[:3, 3] + R[:, 0] * g.finger_offset
+    n = np.array([-d[1], d[0], 0.0])
+    assert abs((c - F0) @ n) < 1e-9
     h = m.pickup_X_TG[2, 3]
     assert c[2] < h < P[:, 2].max()  # above the centre of mass, below the top
     assert h + g.finger_length - g.pad_height / 2 > P[:, 2].max()  # the palm clears the top
     assert h - g.pad_height / 2 > 0.0  # the fingertips above the table
 
 
-def test_a_block_on_a_corner_is_pushed_over_along_its_lean():
-    piece, g = SOMA["P"], gripper_config("2dof")
+@pytest.mark.parametrize("gripper", ["2dof", "1dof"])
+def test_a_block_on_a_corner_is_pushed_over_along_its_lean(gripper):
+    piece, g = SOMA["P"], gripper_config(gripper)
     X = _on_corner()
-    with pytest.raises(PlanningError, match="no body axis horizontal"):
+    with pytest.raises(PlanningError, match="no body axis horizontal" if g.can_tilt else "cannot turn a block"):
         righting_move(MovePlanner(g, DEFAULT_WEIGHTS, UNIT), piece, X, Spot(0.3, -0.2, 0.0), Neighbours([], UNIT),
                       0, g)
     m = push_over(piece, X, UNIT, g)
@@ -187,15 +193,18 @@ def _hull2(points):
     return points[ConvexHull(points).vertices]
 
 
-def test_a_block_on_a_corner_is_pressed_down_where_it_overhangs_its_support():
+@pytest.mark.parametrize("gripper", ["2dof", "1dof"])
+def test_a_block_on_a_corner_is_pressed_down_where_it_overhangs_its_support(gripper):
     """Independent of press_over's own geometry (scipy's hull, the fingers' boxes in G): the
     fingers come down vertically clear of the block onto a point over it, outside its support
-    on the table, and press it to just above the table."""
-    piece, g = SOMA["P"], gripper_config("2dof")
+    on the table, and press it to just above the table. The point is under the fingers (x_G =
+    finger_offset), not under the wrist axis: 35 mm apart on the 1-DOF gripper."""
+    piece, g = SOMA["P"], gripper_config(gripper)
     X = _on_corner()
     m = press_over(piece, X, UNIT, g)
     assert m.kind == "plow"
     p0, p1 = m.pickup_X_TG[:3, 3], m.release_X_TG[:3, 3]
+    p0, p1 = (p + m.pickup_X_TG[:3, 0] * g.finger_offset for p in (p0, p1))
     np.testing.assert_allclose(p0[:2], p1[:2])  # straight down
     assert abs(m.pickup_X_TG[2, 2] - 1.0) < 1e-12
     P = _corners(piece, X)

@@ -221,12 +221,14 @@ def _corners_T(piece: Piece, X_TB: np.ndarray, unit: float) -> np.ndarray:
 
 
 def _plow(piece: Piece, yaw: float, p0, p1, centre, X_TB: np.ndarray, gripper: GripperConfig) -> Move:
-    """The "plow" Move: G vertical at `yaw`, from p0 (pickup_X_TG) to p1 (release_X_TG),
-    fingers closed; its pickup pose only records where the block's centre was."""
+    """The "plow" Move: G vertical at `yaw`, fingers closed, their centre line (x_G =
+    finger_offset: off the wrist axis on the 1-DOF gripper) going from p0 to p1; its pickup
+    pose only records where the block's centre was."""
     R = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1.0]])
     X0, X1 = np.eye(4), np.eye(4)
     X0[:3, :3] = X1[:3, :3] = R
-    X0[:3, 3], X1[:3, 3] = p0, p1
+    off = R[:, 0] * gripper.finger_offset  # G -> the fingers' centre line
+    X0[:3, 3], X1[:3, 3] = np.asarray(p0, float) - off, np.asarray(p1, float) - off
     pose = BlockPose(piece.name, 0, float(centre[0]), float(centre[1]), 0.0)
     return Move(piece.name, "plow", X0, 0.0, X1, 0.0, 0.0, gripper.min_opening, 0.0, np.eye(4), pose, 0,
                 np.asarray(X_TB, float), (), None)
@@ -301,10 +303,10 @@ def press_over(piece: Piece, X_TB: np.ndarray, unit: float, gripper: GripperConf
         best = None
         for yaw in np.radians(np.arange(0.0, 180.0, 15.0)):
             R = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
-            loc = (P[:, :2] - p[:2]) @ R  # in G's x, y
+            loc = (P[:, :2] - p[:2]) @ R  # in G's x, y, from the fingers' centre line (on p)
             fingers = (np.abs(loc[:, 0]) <= gripper.finger_width / 2 + 0.002) & \
                 (np.abs(loc[:, 1]) <= half_fingers + 0.002)
-            palm = (np.abs(loc[:, 0]) <= px / 2 + 0.003) & (np.abs(loc[:, 1]) <= py / 2 + 0.003)
+            palm = (np.abs(loc[:, 0] + gripper.finger_offset) <= px / 2 + 0.003) & (np.abs(loc[:, 1]) <= py / 2 + 0.003)
             z_touch = float(P[fingers, 2].max()) if fingers.any() else float(p[2])
             z_palm = float(P[palm, 2].max()) if palm.any() else 0.0
             if best is None or z_palm < best[0]:
@@ -337,8 +339,9 @@ def push_over(piece: Piece, X_TB: np.ndarray, unit: float, gripper: GripperConfi
               others: list[tuple[Piece, np.ndarray]] = (), keep_out: list[np.ndarray] = (),
               reach: ReachArea = DEFAULT_REACH) -> Move:
     """A "plow" move pushing the tilted block at X_TB over with the closed fingers: G
-    (vertical, y_G along the push) goes down beside the block at `pickup_X_TG`, moves
-    horizontally to `release_X_TG`, and rises. The push is at 0.6 of the block's height
+    (vertical, y_G along the push) goes down at `pickup_X_TG` with the fingers beside the
+    block, moves horizontally to `release_X_TG`, and rises; the fingers' centre line (x_G =
+    finger_offset) goes through the block's centre of mass. The push is at 0.6 of the block's height
     (above its centre of mass, so that it tips; higher when the palm would not pass over
     the block), first in the heading it tips over most easily (`_easiest_tip`: for a block
     leaning over an edge, the way it leans), else turned

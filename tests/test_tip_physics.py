@@ -125,10 +125,15 @@ def _play_tip(gripper: str, tip: str, name: str, X_TB: np.ndarray) -> tuple[floa
 
 @pytest.mark.parametrize("gripper", ["1dof", "2dof"])
 def test_a_p_standing_on_its_three_arms_is_pressed_flat(gripper):
-    """The press comes down on the arm that overhangs its support most; on the 1-DOF gripper
-    the fingers sit 35 mm off the wrist axis, and a press planned for the wrist axis (before
-    the fix) left this P standing. (A push slides it on its three feet at any height the
-    fingers reach: their edge rides its upward-facing faces and presses it down.)"""
+    """The press comes down where an arm overhangs the support. On the 1-DOF gripper the
+    fingers sit 35 mm off the wrist axis, and the same press planned for the wrist axis
+    (before the fix) left this P standing.
+
+    Not a general cure for a tripod: turned about the vertical in 15 deg steps (0-105 deg,
+    its 3-fold symmetry), the press lays it flat at this yaw only, with either gripper (the
+    block turns about the support's edge and falls back); a push slides it on its three feet
+    at any height the fingers reach (their lower edge rides its upward-facing faces and
+    presses it down harder than it tips it). See the README's Not done."""
     before, after = _play_tip(gripper, "press", "P", _tripod())
     assert before == pytest.approx(54.7, abs=0.5)
     assert after < 2.0, f"{gripper}: the P still {after:.1f} deg from flat after the press"

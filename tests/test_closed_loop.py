@@ -328,6 +328,26 @@ def test_depth_recovers_from_a_scenario_fault_through_the_command_line(vl, tmp_p
 
 
 @pytest.mark.slow
+def test_a_block_nudged_past_the_fits_reach_is_found_in_the_build_area_and_moved_first(vl, tmp_path, capsys):
+    """The L, the build's first block, is pushed 30 mm and turned 0.2 rad once the arm has left
+    it: past the wide fit's 25 mm / 20 deg, so the build check cannot locate it and a fresh
+    survey finds it, lying in the build area. The re-plan moves it before anything else
+    (`core.layout.near_target`, `plan_rest`), and the plant then has both blocks in place."""
+    scenario, text = vl
+    faulty = text[:-1] + (", faults: [!Nudge {after_release: 1, block: L, dx: 0.0, dy: 0.03, dyaw: 0.2, "
+                          "arm_clearance: 0.05}]}")
+    code = main(["--scenario_text", faulty, "--out", str(tmp_path), "--no-replay"])
+    out = capsys.readouterr().out
+    assert code == 0 and "success: vl" in out, out
+    r = json.loads((tmp_path / "report.json").read_text())
+    notes = [e["note"] for e in r["state_timeline"]]
+    assert "recovery: a fresh survey of the table" in notes, notes
+    rec = next(x for x in r["recoveries"] if x.get("moved_first"))
+    assert rec["moved_first"] == ["L"] and "L lying in the build area moved first" in rec["action"], rec
+    _check_built(r, scenario.unit)
+
+
+@pytest.mark.slow
 def test_from_a_close_up_with_no_way_home_the_arm_retraces_the_survey_until_home():
     """1-DOF, stair, layout seed 2 (a campaign trial that failed on this): the survey ends at its
     second close-up, and from there, as from the first close-up, every route home folds the

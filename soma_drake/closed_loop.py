@@ -242,6 +242,10 @@ def make_closed_loop(scenario, perception: str = "ground_truth", *, meshcat=None
     builder.Connect(planner.GetOutputPort("motions"), controller.GetInputPort("motions"))
     if percept is not None:
         builder.Connect(planner.GetOutputPort("capture"), percept.GetInputPort("capture"))
+        from soma_drake.station.faults import FAULTS_CAPTURE_PORT
+
+        if station.HasInputPort(FAULTS_CAPTURE_PORT):  # a camera fault hits the capture after its trigger
+            builder.Connect(planner.GetOutputPort("capture"), station.GetInputPort(FAULTS_CAPTURE_PORT))
         builder.Connect(percept.GetOutputPort("detections"), planner.GetInputPort("detections"))
         builder.Connect(percept.GetOutputPort("capture_done"), planner.GetInputPort("capture_done"))
         builder.Connect(percept.GetOutputPort("views"), planner.GetInputPort("views"))

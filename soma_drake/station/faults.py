@@ -263,6 +263,9 @@ class _Active:
     q_hold: typing.Any = None  # finger positions at a slip
     frame: typing.Any = None   # the stale depth image of a late frame
     record: int = -1           # index of its record
+    serial0: typing.Any = None  # camera faults aimed at captures: the capture serial when armed
+    t_first: typing.Any = None  # ... the time the first capture after it was seen
+    frames: tuple = ()          # ... a late frame: (time, depth image) since armed
 
 
 @dc.dataclass
@@ -357,11 +360,20 @@ class FaultInjector(LeafSystem):
             port = self.DeclareAbstractInputPort(f"{name}.depth_image_in",
                                                  AbstractValue.Make(ImageDepth32F(camera.width, camera.height)))
             self._cameras[name] = (intrinsics, port, camera.fps)
+        # With cameras, input `capture`: the closed loop's capture requests, so that a camera
+        # fault hits the next capture after its trigger (unconnected: a window of time).
+        self._capture = None
+        if self._cameras:
+            from soma_drake.systems.triggered_perception import CaptureRequest
+
+            self._capture = self.DeclareAbstractInputPort("capture", AbstractValue.Make(CaptureRequest()))
+        for name, camera in (cameras or {}).items():
+            port = self._cameras[name][1]
             self.DeclareAbstractOutputPort(
                 f"{name}.depth_image", lambda c=camera: AbstractValue.Make(ImageDepth32F(c.width, c.height)),
                 lambda context, output, n=name: self._calc_depth(context, output, n),
-                prerequisites_of_calc={self.time_ticket(), self.xa_ticket(),
-                                       self.input_port_ticket(port.get_index())})
+                prerequisites_of_calc={self.time_ticket(), self.xa_ticket(), self.input_port_ticket(port.get_index()),
+                                       self.input_port_ticket(self._capture.get_index())})
         self._state = self.DeclareAbstractState(AbstractValue.Make(
             _State(status=["waiting"] * len(self.faults))))
         self.DeclareAbstractOutputPort(
@@ -419,11 +431,43 @@ class FaultInjector(LeafSystem):
                 s.grasped.add(held)
             s.held = held
         for i, f in enumerate(self.faults):
+            if s.status[i] == "active" and s.active[i].serial0 is not None:
+                self._aimed(context, s, i, s.active[i], t)
             if s.status[i] == "active" and t >= s.active[i].t1:
                 self._finish(context, s, i, poses, t)
             elif s.status[i] == "waiting":
                 self._maybe_fire(context, s, i, f, poses, t)
         state.get_mutable_abstract_state(self._state).set_value(s)
+
+    def _camera_duration(self, f) -> float:
+        """How long (s) a camera fault acts: its frames at the camera's rate, its lag or its duration."""
+        return f.frames / self._cameras[f.camera][2] if isinstance(f, DroppedDepth) else \
+            f.lag if isinstance(f, LateFrame) else f.duration
+
+    def _capture_serial(self, context) -> typing.Optional[int]:
+        """The serial of the closed loop's latest capture request, None when not connected."""
+        if self._capture is None or not self._capture.HasValue(context):
+            return None
+        return int(self._capture.Eval(context).serial)
+
+    def _aimed(self, context, s: _State, i: int, a: _Active, t: float) -> None:
+        """A camera fault armed for the next capture (`serial0`): when that capture is asked
+        for it starts, and acts `_camera_duration` from then (a dropped frame's retries and
+        a burst's later captures within it); a late frame keeps the frames since it was
+        armed, to serve the one `lag` s old."""
+        f = self.faults[i]
+        serial = self._capture_serial(context)
+        if a.t_first is None:
+            if serial is not None and serial > a.serial0:
+                a = dc.replace(a, t_first=t, t1=t + self._camera_duration(f))
+                s.records[a.record]["capture_serial"] = serial
+                s.records[a.record]["start_time"] = round(t, 4)
+                log.info("fault %s: from the capture %d at %.3f s", fault_name(f), serial, t)
+            elif isinstance(f, LateFrame):
+                frame = np.array(self._cameras[f.camera][1].Eval(context).data, copy=True)
+                a = dc.replace(a, frames=tuple(x for x in a.frames if x[0] >= t - f.lag - 2 * CHECK_PERIOD)
+                               + ((t, frame),))
+        s.active[i] = a
 
     def _release_time(self, s: _State, n: int) -> typing.Optional[float]:
         if n == 0:
@@ -447,15 +491,19 @@ class FaultInjector(LeafSystem):
         if t_release is None or t < t_release + f.delay:
             return
         if hasattr(f, "camera"):
-            duration = f.frames / self._cameras[f.camera][2] if isinstance(f, DroppedDepth) else \
-                f.lag if isinstance(f, LateFrame) else f.duration
+            duration = self._camera_duration(f)
+            serial = self._capture_serial(context)
+            what = {NoiseBurst: f"depth noise x{getattr(f, 'scale', 0):g}", DroppedDepth: "depth missing",
+                    LateFrame: f"depth frames {duration:.3f} s late"}[type(f)]
+            record["camera"] = f.camera
+            if serial is not None:  # armed: it starts at the next capture the loop asks for
+                s.active[i] = _Active(i, t, math.inf, serial0=serial)
+                self._fire(s, i, record, t, f"{what} on {f.camera} for {duration:.3f} s from the next capture")
+                return
             active = _Active(i, t, t + duration)
             if isinstance(f, LateFrame):
                 active.frame = np.array(self._cameras[f.camera][1].Eval(context).data, copy=True)
             s.active[i] = active
-            record["camera"] = f.camera
-            what = {NoiseBurst: f"depth noise x{getattr(f, 'scale', 0):g}", DroppedDepth: "depth missing",
-                    LateFrame: "depth frame held back"}[type(f)]
             self._fire(s, i, record, t, f"{what} on {f.camera} for {duration:.3f} s")
             return
         p_WG = self._p_WG(context)
@@ -593,11 +641,22 @@ class FaultInjector(LeafSystem):
                 desired[n + j] = 0.0
         output.SetFromVector(desired)
 
+    def _acting(self, context, a: _Active, t: float) -> bool:
+        """A camera fault acts on the image now: within its window, or (aimed at captures)
+        once the capture after it was armed is asked for, until its duration from then."""
+        if a.serial0 is None:
+            return True
+        if a.t_first is not None:
+            return t < a.t1
+        serial = self._capture_serial(context)
+        return serial is not None and serial > a.serial0  # the capture's own read, before the update sees it
+
     def _calc_depth(self, context, output, name: str):
         intrinsics, port, _ = self._cameras[name]
         s = context.get_abstract_state(self._state).get_value()
+        t = context.get_time()
         active = [(i, a) for i, a in s.active.items()
-                  if getattr(self.faults[i], "camera", None) == name]
+                  if getattr(self.faults[i], "camera", None) == name and self._acting(context, a, t)]
         if not active:
             output.set_value(port.Eval(context))
             return
@@ -605,7 +664,13 @@ class FaultInjector(LeafSystem):
         f = self.faults[i]
         image = output.get_mutable_value()
         if isinstance(f, LateFrame):
-            image.mutable_data[...] = a.frame
+            if a.serial0 is None:
+                image.mutable_data[...] = a.frame
+            elif a.frames:  # the frame kept nearest to `lag` before the first capture
+                t_first = t if a.t_first is None else a.t_first
+                image.mutable_data[...] = min(a.frames, key=lambda x: abs(x[0] - (t_first - f.lag)))[1]
+            else:
+                image.mutable_data[...] = port.Eval(context).data
             return
         image.mutable_data[...] = port.Eval(context).data
         d = image.mutable_data[:, :, 0]
@@ -681,8 +746,11 @@ def injected_faults(station, root_context) -> list[dict]:
 
 #: Name of the FaultInjector subsystem in the station Diagram.
 INJECTOR_NAME = "faults"
+#: The station's input of the closed loop's capture requests (a CaptureRequest), present when a
+#: fault names a camera: the camera faults then hit the next capture after their trigger.
+FAULTS_CAPTURE_PORT = "faults.capture"
 
 
-__all__ = ["add_fault_injector", "wrap_depth", "CAMERA_FAULTS", "DroppedDepth", "FaultConfig", "INJECTOR_NAME", "KINDS", "KnockOver", "LateFrame",
+__all__ = ["add_fault_injector", "wrap_depth", "CAMERA_FAULTS", "DroppedDepth", "FaultConfig", "FAULTS_CAPTURE_PORT", "INJECTOR_NAME", "KINDS", "KnockOver", "LateFrame",
            "NoiseBurst", "Nudge", "PLANT_FAULTS", "Slip", "check_faults", "fault_kind", "fault_name",
            "faults_from_names", "injected_faults", "FaultInjector", "random_fault"]

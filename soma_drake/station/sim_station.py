@@ -64,7 +64,7 @@ from soma_drake.models.grippers import TILT_SPEED, add_gripper, finger_joint_nam
 from soma_drake.models.paths import MODELS_DIR, PACKAGE_NAME, add_package
 from soma_drake.perception.camera_models import rendered_intrinsics
 from soma_drake.station.camera_noise import ColorNoiseSystem, DepthNoiseSystem
-from soma_drake.station.faults import add_fault_injector, wrap_depth
+from soma_drake.station.faults import FAULTS_CAPTURE_PORT, add_fault_injector, wrap_depth
 from soma_drake.station.scenario import GripperSimDriver, Scenario, Ur5eSimDriver
 
 log = logging.getLogger(__name__)
@@ -439,6 +439,8 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None, *,
         ApplyVisualizationConfig(scenario.visualization, builder, plant=plant, scene_graph=scene_graph,
                                  meshcat=meshcat, lcm=lcm)
 
+    if faults is not None and faults.HasInputPort("capture"):  # camera faults aim at the loop's captures
+        builder.ExportInput(faults.GetInputPort("capture"), FAULTS_CAPTURE_PORT)
     builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
     builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")

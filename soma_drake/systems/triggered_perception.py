@@ -43,6 +43,12 @@ from soma_drake.systems.controller import _Immutable
 
 log = logging.getLogger(__name__)
 
+#: A depth frame with fewer valid pixels than this fraction is a dropped frame (a camera
+#: that delivered no depth): the capture is taken again from the next frame, at the next
+#: update, up to MAX_FRAME_RETRIES times (then the frame is used as it is).
+DROPPED_FRAME_VALID = 0.05
+MAX_FRAME_RETRIES = 10
+
 
 @dc.dataclass(frozen=True)
 class CaptureRequest(_Immutable):
@@ -88,6 +94,7 @@ class TriggeredPerception(PerceptionSystem):
         self._label = self.DeclareAbstractInputPort("label_image", AbstractValue.Make(ImageLabel16I()))
         self._request = self.DeclareAbstractInputPort("capture", AbstractValue.Make(CaptureRequest()))
         self._done = self.DeclareAbstractState(AbstractValue.Make(0))
+        self._retries = self.DeclareAbstractState(AbstractValue.Make((0, 0)))  # (serial, dropped frames)
         self.DeclareAbstractOutputPort("capture_done", lambda: AbstractValue.Make(0),
                                        lambda context, output: output.set_value(
                                            context.get_abstract_state(self._done).get_value()),
@@ -114,6 +121,16 @@ class TriggeredPerception(PerceptionSystem):
         view = self._view(context, request.name or f"t={context.get_time():.2f}")
         if view is None:
             return
+        if np.count_nonzero(view.depth > 0) < DROPPED_FRAME_VALID * view.depth.size:
+            serial, n = context.get_abstract_state(self._retries).get_value()
+            n = n + 1 if serial == request.serial else 1
+            state.get_mutable_abstract_state(self._retries).set_value((request.serial, n))
+            if n <= MAX_FRAME_RETRIES:
+                log.warning("perception: capture %d (%s): the depth frame has almost no depth (dropped); "
+                            "taking the next one", request.serial, request.name)
+                state.get_mutable_abstract_state(self._done).set_value(
+                    context.get_abstract_state(self._done).get_value())  # not answered yet
+                return
         views, _ = context.get_abstract_state(self._state).get_value()
         views = (view,) if request.fresh else (views + (view,))[-self._max_views:]
         detections = self._detector.detect(list(views), expected=request.expected or None)

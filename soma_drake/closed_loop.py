@@ -214,8 +214,11 @@ def make_closed_loop(scenario, perception: str = "ground_truth", *, meshcat=None
         percept = builder.AddNamedSystem("perception", TriggeredPerception(
             _wrist_intrinsics(scenario, station, hardware), pieces=scenario.piece_set(), use_color=perception == "rgb+depth",
             robot_labels=labels, target_config=TargetDetectorConfig(unit=scenario.unit)))
-        for port in ("depth_image", "rgb_image", "label_image", "X_WC"):
+        # (On hardware the frame's age is the camera driver's `status`: `depth_time` is not checked.)
+        for port in ("depth_image", "depth_time", "rgb_image", "label_image", "X_WC"):
             name = f"cam_wrist.{port}"
+            if port == "depth_time" and hardware:
+                continue
             if station.HasOutputPort(name) and (port != "rgb_image" or perception == "rgb+depth"):
                 builder.Connect(station.GetOutputPort(name), percept.GetInputPort(port))
     planner = builder.AddNamedSystem("planner", make_planner(

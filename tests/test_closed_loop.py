@@ -353,7 +353,8 @@ def test_a_block_nudged_past_the_fits_reach_is_found_in_the_build_area_and_moved
 def test_a_camera_fault_hits_the_first_capture_after_its_trigger_and_the_loop_builds(vl, tmp_path, capsys, fault):
     """A camera fault acts on the frames the loop uses: armed at its trigger, it starts at the
     next capture the planner asks for (before, a 0.1 s window at the trigger missed every
-    capture of a campaign's trials). A dropped frame is taken again from the next frame."""
+    capture of a campaign's trials). A dropped frame, or a late one (its `depth_time` before the
+    request), is taken again from the next frame."""
     scenario, text = vl
     code = main(["--scenario_text", text[:-1] + f", faults: [{fault}]}}", "--out", str(tmp_path), "--no-replay"])
     out = capsys.readouterr().out
@@ -363,7 +364,7 @@ def test_a_camera_fault_hits_the_first_capture_after_its_trigger_and_the_loop_bu
     first = min((c for c in r["captures"] if c["t_capture_s"] >= f["time"]), key=lambda c: c["t_capture_s"])
     assert f["capture_serial"] == first["serial"], (f, first)
     assert f["start_time"] <= first["t_capture_s"] < f["end_time"]
-    if f["kind"] == "dropped_depth":  # answered from a frame after the dropped ones
+    if f["kind"] in ("dropped_depth", "late_frame"):  # answered from a frame after the fault's
         assert first["t_done_s"] >= f["end_time"] and first["blocks"], first
     _check_built(r, scenario.unit)
 

@@ -24,7 +24,7 @@ COMMON_OUTPUTS = {
     "ur5e.position_commanded", "ur5e.torque_commanded",
     "gripper.state_measured", "gripper.force_measured",
     "cam_ceiling.rgb_image", "cam_ceiling.X_WC",
-    "cam_wrist.rgb_image", "cam_wrist.depth_image", "cam_wrist.label_image", "cam_wrist.X_WC",
+    "cam_wrist.rgb_image", "cam_wrist.depth_image", "cam_wrist.depth_time", "cam_wrist.label_image", "cam_wrist.X_WC",
     "body_poses", "query_object", "contact_results", "plant_state",
 }
 

@@ -374,6 +374,11 @@ class FaultInjector(LeafSystem):
                 lambda context, output, n=name: self._calc_depth(context, output, n),
                 prerequisites_of_calc={self.time_ticket(), self.xa_ticket(), self.input_port_ticket(port.get_index()),
                                        self.input_port_ticket(self._capture.get_index())})
+            self.DeclareVectorOutputPort(
+                f"{name}.depth_time", 1, lambda context, output, n=name: output.SetAtIndex(
+                    0, self._frame_time(context, n)),
+                prerequisites_of_calc={self.time_ticket(), self.xa_ticket(),
+                                       self.input_port_ticket(self._capture.get_index())})
         self._state = self.DeclareAbstractState(AbstractValue.Make(
             _State(status=["waiting"] * len(self.faults))))
         self.DeclareAbstractOutputPort(
@@ -651,6 +656,24 @@ class FaultInjector(LeafSystem):
         serial = self._capture_serial(context)
         return serial is not None and serial > a.serial0  # the capture's own read, before the update sees it
 
+    def _late_frame(self, context, name: str, t: float):
+        """(time, depth image) a late frame fault acting on camera `name` serves now, or None."""
+        s = context.get_abstract_state(self._state).get_value()
+        for i, a in s.active.items():
+            f = self.faults[i]
+            if isinstance(f, LateFrame) and f.camera == name and self._acting(context, a, t):
+                if a.serial0 is None:
+                    return a.t0, a.frame
+                if a.frames:  # the frame kept nearest to `lag` before the first capture
+                    t_first = t if a.t_first is None else a.t_first
+                    return min(a.frames, key=lambda x: abs(x[0] - (t_first - f.lag)))
+        return None
+
+    def _frame_time(self, context, name: str) -> float:
+        """When the depth frame `{name}.depth_image` serves now was taken: now, or a late frame's time."""
+        late = self._late_frame(context, name, context.get_time())
+        return context.get_time() if late is None else float(late[0])
+
     def _calc_depth(self, context, output, name: str):
         intrinsics, port, _ = self._cameras[name]
         s = context.get_abstract_state(self._state).get_value()
@@ -664,13 +687,8 @@ class FaultInjector(LeafSystem):
         f = self.faults[i]
         image = output.get_mutable_value()
         if isinstance(f, LateFrame):
-            if a.serial0 is None:
-                image.mutable_data[...] = a.frame
-            elif a.frames:  # the frame kept nearest to `lag` before the first capture
-                t_first = t if a.t_first is None else a.t_first
-                image.mutable_data[...] = min(a.frames, key=lambda x: abs(x[0] - (t_first - f.lag)))[1]
-            else:
-                image.mutable_data[...] = port.Eval(context).data
+            late = self._late_frame(context, name, t)
+            image.mutable_data[...] = port.Eval(context).data if late is None else late[1]
             return
         image.mutable_data[...] = port.Eval(context).data
         d = image.mutable_data[:, :, 0]
@@ -725,13 +743,13 @@ def add_fault_injector(builder, plant, scenario, instances: dict):
     return injector
 
 
-def wrap_depth(builder, injector, camera: str, depth_port):
-    """The depth port to export for `camera`: through the injector when a fault names the
-    camera, else `depth_port` itself."""
+def wrap_depth(builder, injector, camera: str, depth_port, time_port):
+    """The (depth image, its time) ports to export for `camera`: through the injector when a
+    fault names the camera, else `depth_port` and `time_port` (the sensor's own)."""
     if injector is None or not injector.HasInputPort(f"{camera}.depth_image_in"):
-        return depth_port
+        return depth_port, time_port
     builder.Connect(depth_port, injector.GetInputPort(f"{camera}.depth_image_in"))
-    return injector.GetOutputPort(f"{camera}.depth_image")
+    return injector.GetOutputPort(f"{camera}.depth_image"), injector.GetOutputPort(f"{camera}.depth_time")
 
 
 def injected_faults(station, root_context) -> list[dict]:

@@ -348,7 +348,9 @@ def _apply_cameras(builder: DiagramBuilder, plant: MultibodyPlant, scene_graph: 
                     rendered_intrinsics(camera), noise.depth, fps=camera.fps, scenario_seed=scenario.random_seed))
                 builder.Connect(depth, system.get_input_port())
                 depth = system.get_output_port()
-            builder.ExportOutput(wrap_depth(builder, faults, name, depth), f"{name}.depth_image")
+            depth, frame_time = wrap_depth(builder, faults, name, depth, sensor.image_time_output_port())
+            builder.ExportOutput(depth, f"{name}.depth_image")
+            builder.ExportOutput(frame_time, f"{name}.depth_time")  # when the frame was taken
         if camera.label:
             builder.ExportOutput(sensor.label_image_output_port(), f"{name}.label_image")
         builder.ExportOutput(sensor.body_pose_in_world_output_port(), f"{name}.X_WC")

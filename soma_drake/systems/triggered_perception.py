@@ -12,6 +12,9 @@ detector, ports and output, and adds:
     indices the renderer labels them with) are dropped from the depth image, as a robot
     self-filter does from its model (grown by `camera.ROBOT_MASK_MARGIN_PX`: the flying
     pixels at the robot's outline);
+  * input `depth_time` (optional, a 1-vector): when the depth frame was taken; a frame taken
+    before the request (late), or one with almost no depth (dropped), is not used: the
+    capture is taken again from the next frame;
   * output `capture_done` (int): the serial of the last capture processed, so the planner
     knows the `detections` output answers its request;
   * output `views` (tuple of `perception.camera.View`): the views those detections fused,
@@ -44,9 +47,12 @@ from soma_drake.systems.controller import _Immutable
 log = logging.getLogger(__name__)
 
 #: A depth frame with fewer valid pixels than this fraction is a dropped frame (a camera
-#: that delivered no depth): the capture is taken again from the next frame, at the next
-#: update, up to MAX_FRAME_RETRIES times (then the frame is used as it is).
+#: that delivered no depth), and one taken before the capture was asked for (its `depth_time`
+#: earlier than the update that saw the request, by more than STALE_FRAME_S) is a late one:
+#: either way the capture is taken again from the next frame, at the next update, up to
+#: MAX_FRAME_RETRIES times (then the frame is used as it is).
 DROPPED_FRAME_VALID = 0.05
+STALE_FRAME_S = 1e-3
 MAX_FRAME_RETRIES = 10
 
 
@@ -94,7 +100,9 @@ class TriggeredPerception(PerceptionSystem):
         self._label = self.DeclareAbstractInputPort("label_image", AbstractValue.Make(ImageLabel16I()))
         self._request = self.DeclareAbstractInputPort("capture", AbstractValue.Make(CaptureRequest()))
         self._done = self.DeclareAbstractState(AbstractValue.Make(0))
-        self._retries = self.DeclareAbstractState(AbstractValue.Make((0, 0)))  # (serial, dropped frames)
+        # (serial, frames dropped or late, the time the request was first seen)
+        self._retries = self.DeclareAbstractState(AbstractValue.Make((0, 0, 0.0)))
+        self._depth_time = self.DeclareVectorInputPort("depth_time", 1)  # optional: when the depth frame was taken
         self.DeclareAbstractOutputPort("capture_done", lambda: AbstractValue.Make(0),
                                        lambda context, output: output.set_value(
                                            context.get_abstract_state(self._done).get_value()),
@@ -121,16 +129,21 @@ class TriggeredPerception(PerceptionSystem):
         view = self._view(context, request.name or f"t={context.get_time():.2f}")
         if view is None:
             return
-        if np.count_nonzero(view.depth > 0) < DROPPED_FRAME_VALID * view.depth.size:
-            serial, n = context.get_abstract_state(self._retries).get_value()
-            n = n + 1 if serial == request.serial else 1
-            state.get_mutable_abstract_state(self._retries).set_value((request.serial, n))
-            if n <= MAX_FRAME_RETRIES:
-                log.warning("perception: capture %d (%s): the depth frame has almost no depth (dropped); "
-                            "taking the next one", request.serial, request.name)
-                state.get_mutable_abstract_state(self._done).set_value(
-                    context.get_abstract_state(self._done).get_value())  # not answered yet
-                return
+        serial, n, t_seen = context.get_abstract_state(self._retries).get_value()
+        if serial != request.serial:
+            n, t_seen = 0, context.get_time()
+        dropped = np.count_nonzero(view.depth > 0) < DROPPED_FRAME_VALID * view.depth.size
+        late = self._depth_time.HasValue(context) and \
+            float(self._depth_time.Eval(context)[0]) < t_seen - STALE_FRAME_S
+        if (dropped or late) and n < MAX_FRAME_RETRIES:
+            state.get_mutable_abstract_state(self._retries).set_value((request.serial, n + 1, t_seen))
+            log.warning("perception: capture %d (%s): the depth frame %s; taking the next one", request.serial,
+                        request.name, "has almost no depth (dropped)" if dropped else
+                        f"was taken at {float(self._depth_time.Eval(context)[0]):.3f} s, before the request (late)")
+            state.get_mutable_abstract_state(self._done).set_value(
+                context.get_abstract_state(self._done).get_value())  # not answered yet
+            return
+        state.get_mutable_abstract_state(self._retries).set_value((request.serial, n, t_seen))
         views, _ = context.get_abstract_state(self._state).get_value()
         views = (view,) if request.fresh else (views + (view,))[-self._max_views:]
         detections = self._detector.detect(list(views), expected=request.expected or None)

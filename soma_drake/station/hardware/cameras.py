@@ -91,6 +91,9 @@ class CameraSystem(LeafSystem):
             self.DeclareAbstractOutputPort("depth_image",
                                            lambda: AbstractValue.Make(ImageDepth32F(self.width, self.height)),
                                            self._calc_depth, prerequisites_of_calc=on_state)
+            # When the frame on the outputs was taken (the sim station's port of the same name).
+            self.DeclareVectorOutputPort("depth_time", 1, lambda c, o: o.SetAtIndex(0, self._get(c).status.t_frame),
+                                         prerequisites_of_calc=on_state)
         self.DeclareAbstractOutputPort("status", lambda: AbstractValue.Make(CameraStatus()),
                                        lambda c, o: o.set_value(self._get(c).status), prerequisites_of_calc=on_state)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)

@@ -10,7 +10,7 @@ outputs  ur5e.position_measured, ur5e.velocity_estimated, ur5e.state_estimated,
          ur5e.status (UrStatus)
          gripper.state_measured (2,), gripper.tilt_state_measured (2,) (2-DOF),
          gripper.force_measured (1,) (an estimate, see the gripper drivers), gripper.status
-         {camera}.rgb_image / .depth_image / .status for each camera driver,
+         {camera}.rgb_image / .depth_image / .depth_time / .status for each camera driver,
          {camera}.X_WC when `scenario.cameras` poses that camera, and
          {camera}.label_image when that CameraConfig sets `label: true`: the robot's own
          pixels, rendered (VTK) from the display plant at the measured joints -- the label
